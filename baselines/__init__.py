@@ -1,0 +1,1 @@
+"""InconSeg, PotCrackSeg and CLFT, registered into `luseg.models.registry` (imported as a plug-in)."""

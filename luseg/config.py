@@ -1,0 +1,123 @@
+"""Experiment configs: YAML files under `experiments/`, merged into one resolved dict per run.
+
+Resolution order (later wins), DESIGN §3.7:
+  1. `experiments/models/<model>.yaml` — its `model:` section (the registry config) and defaults;
+  2. the recipe the model YAML names under `recipes: {<recipe>: <file>}` (optimizer, schedule, epochs,
+     loss weights, augmentation; `reference` follows each paper's code);
+  3. `experiments/profiles/<profile>.yaml` (`smoke` / `cpu` / `paper`: image size, dataset size, epochs);
+  4. the model YAML's `profiles: {<profile>: {...}}` block (e.g. a smaller backbone for `cpu`);
+  5. `--set key.sub=value` overrides (values parsed as YAML).
+Keys may be dotted (`model.encoder_depth: 18`) anywhere. The resolved dict is what a run stores in
+`config.yaml` and hashes into its run id.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from luseg.errors import LusegError
+
+EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    try:
+        with path.open() as f:
+            data = yaml.safe_load(f)
+    except FileNotFoundError:
+        raise LusegError(f"{path}: config file not found") from None
+    except yaml.YAMLError as err:
+        raise LusegError(f"{path}: invalid YAML ({str(err).splitlines()[0]})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise LusegError(f"{path}: expected a mapping at the top level")
+    return data
+
+
+def expand_dotted(d: Mapping[str, Any]) -> dict[str, Any]:
+    """{'a.b': 1} -> {'a': {'b': 1}}, recursively."""
+    out: dict[str, Any] = {}
+    for key, value in d.items():
+        value = expand_dotted(value) if isinstance(value, Mapping) else value
+        *parents, leaf = str(key).split(".")
+        node = out
+        for p in parents:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise LusegError(f"config key {key!r} conflicts with a non-mapping value")
+        if isinstance(value, dict) and isinstance(node.get(leaf), dict):
+            node[leaf] = merge(node[leaf], value)
+        else:
+            node[leaf] = value
+    return out
+
+
+def merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
+    """Deep merge: mappings merge key by key, anything else in `override` replaces."""
+    out = copy.deepcopy(dict(base))
+    for key, value in expand_dotted(override).items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = merge(out[key], value)
+        else:
+            out[key] = copy.deepcopy(value)
+    return out
+
+
+def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
+    """['train.epochs=3', 'model.contrast_source=rgb'] -> nested dict (values parsed as YAML)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise LusegError(f"--set {item!r}: expected key=value")
+        try:
+            value = yaml.safe_load(raw)
+        except yaml.YAMLError:
+            value = raw
+        out = merge(out, {key.strip(): value})
+    return out
+
+
+def resolve(
+    model: str,
+    profile: str = "cpu",
+    recipe: str = "reference",
+    overrides: Mapping[str, Any] | None = None,
+    experiments: Path = EXPERIMENTS,
+) -> dict[str, Any]:
+    """The fully resolved config of one run of `model` under `profile` with `recipe`."""
+    model_file = experiments / "models" / f"{model}.yaml"
+    if not model_file.exists():
+        known = sorted(p.stem for p in (experiments / "models").glob("*.yaml"))
+        raise LusegError(f"no model config {model_file} (known: {', '.join(known)})")
+    spec = load_yaml(model_file)
+    recipes = spec.pop("recipes", {}) or {}
+    per_profile = spec.pop("profiles", {}) or {}
+    if recipe not in recipes:
+        raise LusegError(f"{model_file}: no recipe {recipe!r} (has: {', '.join(recipes) or 'none'})")
+    profile_file = experiments / "profiles" / f"{profile}.yaml"
+    cfg = merge(spec, load_yaml(experiments / recipes[recipe]))
+    cfg = merge(cfg, load_yaml(profile_file))
+    cfg = merge(cfg, per_profile.get(profile, {}) or {})
+    cfg = merge(cfg, overrides or {})
+    cfg.update(profile=profile, recipe=recipe, model_config=model)
+    return cfg
+
+
+def config_hash(cfg: Mapping[str, Any], length: int = 10) -> str:
+    """Short stable hash of a resolved config (sorted-key JSON), the basis of run ids."""
+    text = json.dumps(cfg, sort_keys=True, separators=(",", ":"), default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:length]
+
+
+def dump_yaml(cfg: Mapping[str, Any]) -> str:
+    return yaml.safe_dump(dict(cfg), sort_keys=True, default_flow_style=False)

@@ -1,0 +1,1 @@
+"""Neural-network building blocks shared by LuSeg, the baselines and new fusion variants."""

@@ -1,0 +1,57 @@
+"""The entry points people type: `nox -s tests`, `nox -s lint`, and the project's jobs.
+
+Every install passes the one constraints file (`-c constraints.txt`), and torch is installed in the
+same pip call as the project, so a transitive dependency can never pick a different torch build
+(tooling spec §2.3, trap 1). Set LUSEG_TORCH_SPEC (e.g. "torch==2.15.0") to test another torch.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import nox
+
+nox.needs_version = ">=2025.2.9"
+nox.options.sessions = ["tests", "lint"]
+nox.options.reuse_venv = "yes"  # installing torch is the slow part of a session
+nox.options.default_venv_backend = "venv"  # pip, so pip's config (local CPU torch wheel) applies
+nox.options.error_on_external_run = True
+
+ROOT = Path(__file__).parent
+PYPROJECT = nox.project.load_toml("pyproject.toml")
+
+
+def constraints() -> str:
+    """Path of the constraints file, with the torch line swapped when LUSEG_TORCH_SPEC is set."""
+    base = ROOT / "constraints.txt"
+    spec = os.environ.get("LUSEG_TORCH_SPEC")
+    if not spec:
+        return str(base)
+    lines = [spec if line.startswith("torch==") else line for line in base.read_text().splitlines()]
+    swapped = ROOT / ".nox" / "constraints-torch-override.txt"
+    swapped.parent.mkdir(exist_ok=True)
+    swapped.write_text("\n".join(lines) + "\n")
+    return str(swapped)
+
+
+def install(session: nox.Session, *groups: str) -> None:
+    deps = nox.project.dependency_groups(PYPROJECT, *groups) if groups else ()
+    session.install("-c", constraints(), "torch", "-e", ".", *deps)
+    # One thread per process keeps CI predictable on 2 cores; deterministic rerun files in tests.
+    session.env.update(RERUN_STRICT="1", PYTHONHASHSEED="0")
+
+
+@nox.session
+def tests(session: nox.Session) -> None:
+    """Run the test suite (pass pytest arguments after `--`)."""
+    install(session, "test")
+    session.run("pytest", "-q", *session.posargs)
+
+
+@nox.session
+def lint(session: nox.Session) -> None:
+    """ruff check + ruff format --check."""
+    session.install("-c", constraints(), *nox.project.dependency_groups(PYPROJECT, "lint"))
+    session.run("ruff", "check", ".")
+    session.run("ruff", "format", "--check", ".")
