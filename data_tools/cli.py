@@ -18,7 +18,12 @@ def register(commands) -> None:
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as err:
-            if err.name != name:
+            if not _is_self_or_parent(err.name, name):
                 raise
             continue
         module.register(commands)
+
+
+def _is_self_or_parent(missing: str | None, module: str) -> bool:
+    """True when the ModuleNotFoundError is about `module` itself (or a package above it)."""
+    return missing is not None and (module == missing or module.startswith(missing + "."))

@@ -58,7 +58,9 @@ def build_parser(providers: Sequence[str] = PROVIDERS) -> argparse.ArgumentParse
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as err:
-            if err.name != name:  # the provider exists but something it needs is missing: a real error
+            if not _is_self_or_parent(
+                err.name, name
+            ):  # the provider exists but something it needs is missing: a real error
                 raise
             continue
         module.register(commands)
@@ -83,3 +85,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
+
+
+def _is_self_or_parent(missing: str | None, module: str) -> bool:
+    """True when the ModuleNotFoundError is about `module` itself (or a package above it)."""
+    return missing is not None and (module == missing or module.startswith(missing + "."))

@@ -43,7 +43,7 @@ def _load_modules() -> None:
         try:
             importlib.import_module(module)
         except ModuleNotFoundError as err:
-            if err.name != module:
+            if not _is_self_or_parent(err.name, module):
                 raise
 
 
@@ -65,3 +65,8 @@ def build_model(cfg: Mapping[str, Any]) -> nn.Module:
     except TypeError as err:
         raise LusegError(f"model {name!r}: bad config ({err})") from err
     return builder(**kwargs)
+
+
+def _is_self_or_parent(missing: str | None, module: str) -> bool:
+    """True when the ModuleNotFoundError is about `module` itself (or a package above it)."""
+    return missing is not None and (module == missing or module.startswith(missing + "."))
