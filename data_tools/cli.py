@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import importlib
+from luseg.plugins import import_optional
 
 # Each module exposes register(commands: luseg.cli.Commands).
 MODULES = (
@@ -15,15 +15,6 @@ MODULES = (
 
 def register(commands) -> None:
     for name in MODULES:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as err:
-            if not _is_self_or_parent(err.name, name):
-                raise
-            continue
-        module.register(commands)
-
-
-def _is_self_or_parent(missing: str | None, module: str) -> bool:
-    """True when the ModuleNotFoundError is about `module` itself (or a package above it)."""
-    return missing is not None and (module == missing or module.startswith(missing + "."))
+        module = import_optional(name)
+        if module is not None:
+            module.register(commands)

@@ -7,11 +7,11 @@ in `data_tools`) are plug-ins loaded by name, so `luseg` never imports them dire
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from collections.abc import Callable, Sequence
 
 from luseg.errors import LusegError
+from luseg.plugins import import_optional
 
 # Modules that add sub-commands, in help order. A provider that is not installed is skipped.
 PROVIDERS = (
@@ -55,15 +55,9 @@ def build_parser(providers: Sequence[str] = PROVIDERS) -> argparse.ArgumentParse
     parser = argparse.ArgumentParser(prog="luseg", description=__doc__.splitlines()[0])
     commands = Commands(parser)
     for name in providers:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as err:
-            if not _is_self_or_parent(
-                err.name, name
-            ):  # the provider exists but something it needs is missing: a real error
-                raise
-            continue
-        module.register(commands)
+        module = import_optional(name)
+        if module is not None:
+            module.register(commands)
     return parser
 
 
@@ -85,8 +79,3 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     sys.exit(main())
-
-
-def _is_self_or_parent(missing: str | None, module: str) -> bool:
-    """True when the ModuleNotFoundError is about `module` itself (or a package above it)."""
-    return missing is not None and (module == missing or module.startswith(missing + "."))

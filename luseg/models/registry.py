@@ -8,7 +8,6 @@ the baselines directly and a new fusion variant is one module plus one line here
 
 from __future__ import annotations
 
-import importlib
 import inspect
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -16,6 +15,7 @@ from typing import Any
 from torch import nn
 
 from luseg.errors import LusegError
+from luseg.plugins import import_optional
 
 MODEL_MODULES = ("luseg.models.luseg",)
 PLUGINS = ("baselines",)
@@ -40,11 +40,7 @@ def _load_modules() -> None:
         return
     _loaded = True
     for module in MODEL_MODULES + PLUGINS:
-        try:
-            importlib.import_module(module)
-        except ModuleNotFoundError as err:
-            if not _is_self_or_parent(err.name, module):
-                raise
+        import_optional(module)
 
 
 def list_models() -> list[str]:
@@ -65,8 +61,3 @@ def build_model(cfg: Mapping[str, Any]) -> nn.Module:
     except TypeError as err:
         raise LusegError(f"model {name!r}: bad config ({err})") from err
     return builder(**kwargs)
-
-
-def _is_self_or_parent(missing: str | None, module: str) -> bool:
-    """True when the ModuleNotFoundError is about `module` itself (or a package above it)."""
-    return missing is not None and (module == missing or module.startswith(missing + "."))
