@@ -1,0 +1,55 @@
+"""`build_dataset`: a reader from the `data:` section of a resolved config (DESIGN §3.1, §3.7).
+
+    data:
+      dataset: lunarseg | npo
+      root: data/lunarseg-sim
+      size: [H, W] | null
+      depth_mode: max | metric          (default max)
+      max_range_m: 65.535               (metric mode only)
+      depth_scale_m: null               (metres per depth code; null = the layout's default)
+      augment: null | {hflip: 0.5, scale: [0.75, 1.25], crop: true, brightness: 0.2, contrast: 0.2}
+      limit: null | N                   (first N names of every split)
+      num_workers: 0                    (read by the loader, ignored here)
+
+Augmentation applies only when `train` is true; evaluation data is never augmented.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from luseg.data.base import RGBDDataset
+from luseg.data.depth import DEFAULT_MAX_RANGE_M
+from luseg.data.lunarseg import LunarSeg
+from luseg.data.npo import NPO
+from luseg.errors import LusegError
+
+DATASETS: dict[str, type[RGBDDataset]] = {"lunarseg": LunarSeg, "npo": NPO}
+_DATASET_KEYS = {"dataset", "root", "size", "depth_mode", "max_range_m", "depth_scale_m", "augment", "limit"}
+# Keys of the same section that belong to the loader, not the reader.
+LOADER_KEYS = {"num_workers", "pin_memory"}
+
+
+def build_dataset(data_cfg: Mapping[str, Any], split: str, train: bool, *, seed: int = 0) -> RGBDDataset:
+    """The reader for `split` configured by `data_cfg` (augmented only if `train`)."""
+    unknown = sorted(set(data_cfg) - _DATASET_KEYS - LOADER_KEYS)
+    if unknown:
+        known = ", ".join(sorted(_DATASET_KEYS | LOADER_KEYS))
+        raise LusegError(f"data: unknown key(s) {', '.join(unknown)} (known: {known})")
+    kind = data_cfg.get("dataset", "lunarseg")
+    if kind not in DATASETS:
+        raise LusegError(f"data.dataset: {kind!r} is not one of {', '.join(DATASETS)}")
+    if not data_cfg.get("root"):
+        raise LusegError("data.root: missing (the dataset folder)")
+    return DATASETS[kind](
+        data_cfg["root"],
+        split,
+        size=data_cfg.get("size"),
+        depth_mode=data_cfg.get("depth_mode") or "max",
+        max_range_m=data_cfg.get("max_range_m") or DEFAULT_MAX_RANGE_M,
+        augment=data_cfg.get("augment") if train else None,
+        limit=data_cfg.get("limit"),
+        seed=seed,
+        depth_scale_m=data_cfg.get("depth_scale_m"),
+    )
