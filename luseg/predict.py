@@ -1,0 +1,115 @@
+"""`luseg predict`: one RGB-D frame through a trained run, saved as a colour overlay (DESIGN §3.9).
+
+The frame is prepared exactly as the run's dataset prepares its samples (luseg.data: the same PNG
+validation, resize to the run's `data.size`, depth normalisation of the run's `depth_mode`), the
+prediction (argmax of the logits) is resized back to the input image size with nearest neighbour,
+and obstacle pixels are blended with the paper's palette (luseg.CLASS_COLORS: negative (0,163,226),
+positive (173,69,31)); background pixels keep the RGB, since its palette colour is black.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+from luseg import CLASS_COLORS
+from luseg.data import DATASETS, normalise
+from luseg.data.depth import DEFAULT_MAX_RANGE_M
+from luseg.data.files import check_same_size, read_depth, read_rgb
+from luseg.data.sample import make_item
+from luseg.data.transforms import resize_nearest, resize_rgb
+from luseg.errors import LusegError
+from luseg.evaluate import PRECISIONS, load_run_model, prepare_for_inference
+from luseg.runs import Run, atomic_write
+
+
+def frame_item(rgb_path: Path, depth_path: Path, data_cfg: dict) -> tuple[dict, np.ndarray]:
+    """(a one-sample batch prepared like the run's dataset, the original uint8 RGB [H,W,3])."""
+    rgb = read_rgb(rgb_path)
+    depth = read_depth(depth_path)
+    check_same_size(rgb_path, rgb.shape, {depth_path: depth})
+    size = tuple(data_cfg["size"]) if data_cfg.get("size") else None
+    kind = data_cfg.get("dataset", "lunarseg")
+    if kind not in DATASETS:
+        raise LusegError(f"data.dataset {kind!r} of the run is not one of {', '.join(DATASETS)}")
+    # The layout class knows the metres-per-code of its depth PNGs; ask it without reading a split.
+    layout = DATASETS[kind].__new__(DATASETS[kind])
+    layout.depth_scale_override = data_cfg.get("depth_scale_m")
+    x = resize_rgb(rgb.astype(np.float32) / np.float32(np.iinfo(rgb.dtype).max), size)
+    d = normalise(
+        resize_nearest(depth, size),
+        data_cfg.get("depth_mode") or "max",
+        scale_m=layout.depth_scale_m(depth.dtype),
+        max_range_m=float(data_cfg.get("max_range_m") or DEFAULT_MAX_RANGE_M),
+    )
+    label = np.zeros(x.shape[:2], np.int64)  # unused; keeps the item contract
+    item = make_item(x, d, label, name=rgb_path.stem, scene="", dataset=kind)
+    batch = {k: (v[None] if isinstance(v, torch.Tensor) else [v]) for k, v in item.items()}
+    view = rgb if rgb.dtype == np.uint8 else (rgb / 257).astype(np.uint8)
+    return batch, view
+
+
+def overlay(rgb: np.ndarray, pred: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+    """RGB uint8 [H,W,3] with each obstacle class blended in its palette colour."""
+    palette = np.array(CLASS_COLORS, dtype=np.float32)
+    out = rgb.astype(np.float32)
+    obstacle = pred > 0
+    out[obstacle] = (1 - alpha) * out[obstacle] + alpha * palette[pred[obstacle]]
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def predict_frame(
+    run_dir: str | Path,
+    rgb_path: str | Path,
+    depth_path: str | Path,
+    checkpoint: str = "best",
+    precision: str = "fp32",
+    device: str = "cpu",
+) -> tuple[np.ndarray, np.ndarray]:
+    """(class ids [H,W] uint8 at the input image size, the overlay image [H,W,3] uint8 RGB)."""
+    model, cfg, _ = load_run_model(Run(run_dir), checkpoint, device)
+    batch, view = frame_item(Path(rgb_path), Path(depth_path), cfg["data"])
+    logits = prepare_for_inference(model, precision)(batch)
+    pred = logits.argmax(1)[0].to(torch.uint8).cpu().numpy()
+    pred = resize_nearest(pred, view.shape[:2])
+    return pred, overlay(view, pred)
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    if path.suffix.lower() != ".png":
+        raise LusegError(f"{path}: output must be a .png file")
+    if image.ndim == 3:
+        image = image[:, :, ::-1]  # OpenCV writes BGR
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(image))
+    if not ok:
+        raise LusegError(f"{path}: could not encode the PNG")
+    atomic_write(path, data.tobytes())
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    pred, image = predict_frame(args.run, args.rgb, args.depth, args.checkpoint, args.precision, args.device)
+    write_png(args.out, image)
+    if args.labels is not None:
+        write_png(args.labels, pred)
+    counts = np.bincount(pred.ravel(), minlength=len(CLASS_COLORS))
+    share = ", ".join(f"{n / pred.size:.1%}" for n in counts)
+    print(f"wrote {args.out} ({pred.shape[1]}x{pred.shape[0]}; background, negative, positive: {share})")
+    return 0
+
+
+def register(commands) -> None:
+    p = commands.add(
+        "predict", _cmd_predict, "segment one RGB-D frame with a trained run (colour overlay PNG)"
+    )
+    p.add_argument("--run", required=True, type=Path, help="run folder")
+    p.add_argument("--rgb", required=True, type=Path, help="RGB PNG")
+    p.add_argument("--depth", required=True, type=Path, help="depth PNG (single channel, 8 or 16 bit)")
+    p.add_argument("--out", required=True, type=Path, help="overlay PNG to write")
+    p.add_argument("--labels", type=Path, default=None, help="also write the class ids as a grayscale PNG")
+    p.add_argument("--checkpoint", choices=("best", "last"), default="best")
+    p.add_argument("--precision", choices=PRECISIONS, default="fp32")
+    p.add_argument("--device", default="cpu")

@@ -1,0 +1,290 @@
+"""The run store: one folder per training run, written atomically (DESIGN §3.6, tooling spec §5.3).
+
+```
+<runs>/<sweep>/<run_id>/
+  config.yaml  env.json  metrics.jsonl  checkpoints/{last,best}.pt
+  eval/<split>.json  eval/<split>_counts.npz  timing.json  DONE (last)
+```
+
+`run_id = f"{model}-{config_hash(semantic_config(cfg))}"`. The hash leaves out keys that do not change
+what is trained (`NON_SEMANTIC`: where the data lives, loader worker counts, the thread count, the
+teacher checkpoint's *path* — an automatic Stage I teacher is determined by the Stage II config, and an
+explicit `--teacher RUN` adds `teacher_run: <its run id>` — and run-control switches), so moving a
+dataset or a runs folder keeps the id, and the same grid point always maps to the same folder. The
+same semantic config is what a rerun must match (`Run.check_config`). Note: two datasets with the
+same `data.dataset` name but different roots share ids; give them different sweep folders. Every file is written to a temporary name in the same folder, fsync'd and renamed, so
+a crash at any moment leaves the old file or the new one, never a torn one.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import os
+import platform
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+
+from luseg.config import config_hash, dump_yaml
+from luseg.errors import LusegError
+
+# Dotted keys dropped before hashing and before comparing a rerun's config with the stored one.
+NON_SEMANTIC = (
+    "data.root",
+    "data.num_workers",
+    "eval.num_workers",
+    "model.teacher_checkpoint",
+    "train.stop_after_epochs",
+    "eval.test_after_train",
+    "threads",
+    "viz",
+)
+
+
+# --- atomic writes ---------------------------------------------------------------------------------
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:  # makes the rename itself durable; not supported on every platform/filesystem
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _atomic(path: Path, write) -> None:
+    """Call `write(file)` on a temporary file beside `path`, fsync it, then rename it over `path`."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def atomic_write(path: str | Path, data: bytes | str) -> None:
+    """Write `data` to `path` atomically (temporary file in the same folder + fsync + os.replace)."""
+    payload = data.encode() if isinstance(data, str) else bytes(data)
+    _atomic(Path(path), lambda f: f.write(payload))
+
+
+def atomic_torch_save(obj: Any, path: str | Path) -> None:
+    """torch.save `obj` to `path` atomically. Store only what `torch.load(weights_only=True)` accepts."""
+    _atomic(Path(path), lambda f: torch.save(obj, f))
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_file():
+        raise LusegError(f"{path}: checkpoint not found")
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # a torn or foreign file: say which file, keep the cause for debugging
+        raise LusegError(f"{path}: not a readable checkpoint ({type(err).__name__}: {err})") from err
+
+
+def _json_safe(obj: Any) -> Any:
+    """NaN/inf become null so that every file is strict JSON (any reader can parse it)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item):  # numpy / torch scalars
+        return _json_safe(obj.item())
+    return obj
+
+
+def write_json(path: str | Path, obj: Any) -> None:
+    atomic_write(path, json.dumps(_json_safe(obj), indent=2, sort_keys=True, allow_nan=False) + "\n")
+
+
+def read_json(path: str | Path) -> Any:
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise LusegError(f"{path}: not found") from None
+    except json.JSONDecodeError as err:
+        raise LusegError(f"{path}: invalid JSON ({err})") from None
+
+
+# --- run identity ----------------------------------------------------------------------------------
+
+
+def semantic_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """`cfg` without the NON_SEMANTIC keys: the part that decides what a run computes."""
+    out = copy.deepcopy(dict(cfg))
+    for dotted in NON_SEMANTIC:
+        *parents, leaf = dotted.split(".")
+        node: Any = out
+        for p in parents:
+            node = node.get(p) if isinstance(node, dict) else None
+        if isinstance(node, dict):
+            node.pop(leaf, None)
+    return out
+
+
+def model_label(cfg: Mapping[str, Any]) -> str:
+    model = cfg.get("model") or {}
+    return str(cfg.get("model_config") or model.get("name") or "run")
+
+
+def run_id(cfg: Mapping[str, Any]) -> str:
+    """`<model>-<hash>`: the model's config name and a short hash of the semantic config."""
+    return f"{model_label(cfg)}-{config_hash(semantic_config(cfg))}"
+
+
+# --- the run folder --------------------------------------------------------------------------------
+
+
+class Run:
+    """Paths and small readers/writers of one run folder (DESIGN §3.6)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+
+    def __repr__(self) -> str:
+        return f"Run({str(self.path)!r})"
+
+    config = property(lambda self: self.path / "config.yaml")
+    env = property(lambda self: self.path / "env.json")
+    metrics = property(lambda self: self.path / "metrics.jsonl")
+    timing = property(lambda self: self.path / "timing.json")
+    done = property(lambda self: self.path / "DONE")
+    checkpoints = property(lambda self: self.path / "checkpoints")
+    last = property(lambda self: self.path / "checkpoints" / "last.pt")
+    best = property(lambda self: self.path / "checkpoints" / "best.pt")
+
+    def checkpoint(self, which: str) -> Path:
+        if which not in ("best", "last"):
+            raise LusegError(f"--checkpoint {which!r}: expected best or last")
+        return self.checkpoints / f"{which}.pt"
+
+    def eval_json(self, split: str) -> Path:
+        return self.path / "eval" / f"{split}.json"
+
+    def eval_counts(self, split: str) -> Path:
+        return self.path / "eval" / f"{split}_counts.npz"
+
+    def is_done(self) -> bool:
+        return self.done.is_file()
+
+    def mark_done(self) -> None:
+        atomic_write(self.done, time.strftime("%Y-%m-%dT%H:%M:%S%z") + "\n")
+
+    def read_config(self) -> dict[str, Any]:
+        if not self.config.is_file():
+            raise LusegError(f"{self.path}: not a run folder (no config.yaml)")
+        try:
+            cfg = yaml.safe_load(self.config.read_text())
+        except yaml.YAMLError as err:
+            raise LusegError(f"{self.config}: invalid YAML ({str(err).splitlines()[0]})") from None
+        if not isinstance(cfg, dict):
+            raise LusegError(f"{self.config}: expected a mapping")
+        return cfg
+
+    def write_config(self, cfg: Mapping[str, Any]) -> None:
+        atomic_write(self.config, dump_yaml(cfg))
+
+    def check_config(self, cfg: Mapping[str, Any]) -> None:
+        """Refuse to continue a run whose stored config differs (in a semantic key) from `cfg`."""
+        stored = semantic_config(self.read_config())
+        new = semantic_config(json.loads(json.dumps(dict(cfg), default=str)))
+        if stored != new:
+            diff = sorted(_diff(stored, new))
+            shown = ", ".join(diff[:5]) + (" …" if len(diff) > 5 else "")
+            raise LusegError(
+                f"{self.config}: the run folder holds a different config ({shown}); "
+                "use another --out or --force to start it again"
+            )
+
+    def read_metrics(self) -> list[dict[str, Any]]:
+        if not self.metrics.is_file():
+            return []
+        return [json.loads(line) for line in self.metrics.read_text().splitlines() if line.strip()]
+
+    def write_metrics(self, records: list[Mapping[str, Any]]) -> None:
+        """Rewrite metrics.jsonl atomically (the file is small: one line per epoch)."""
+        text = "".join(json.dumps(_json_safe(r), sort_keys=True, allow_nan=False) + "\n" for r in records)
+        atomic_write(self.metrics, text)
+
+
+def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for key in set(a) | set(b):
+            out += _diff(a.get(key), b.get(key), f"{prefix}{key}.")
+        return out
+    return [] if a == b else [prefix.rstrip(".")]
+
+
+# --- environment capture ---------------------------------------------------------------------------
+
+
+def _git(*args: str) -> str | None:
+    repo = Path(__file__).resolve().parent.parent
+    try:
+        out = subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout if out.returncode == 0 else None
+
+
+def environment(device: torch.device, world_size: int = 1) -> dict[str, Any]:
+    """What env.json records: code version, library versions, hardware, threads, determinism flags."""
+    import numpy as np
+
+    commit = _git("rev-parse", "HEAD")
+    status = _git("status", "--porcelain")
+    cuda = device.type == "cuda"
+    return {
+        "git_commit": commit.strip() if commit else None,
+        "git_dirty": bool(status.strip()) if status is not None else None,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "torch": torch.__version__,
+        "torch_cuda": torch.version.cuda,
+        "cudnn": torch.backends.cudnn.version() if cuda else None,
+        "numpy": np.__version__,
+        "device": str(device),
+        "device_name": torch.cuda.get_device_name(device)
+        if cuda
+        else platform.processor() or platform.machine(),
+        "threads": torch.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        "world_size": world_size,
+        "host": socket.gethostname(),
+        "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
+        "deterministic_warn_only": torch.is_deterministic_algorithms_warn_only_enabled(),
+        "cudnn_benchmark": torch.backends.cudnn.benchmark,
+        "cudnn_deterministic": torch.backends.cudnn.deterministic,
+        "env": {
+            k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "CUBLAS_WORKSPACE_CONFIG", "PYTHONHASHSEED")
+        },
+        "argv": list(sys.argv),
+        "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }

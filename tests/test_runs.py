@@ -1,0 +1,104 @@
+"""The run store (luseg.runs, DESIGN §3.6): atomic writes, run ids, config checks, strict JSON."""
+
+from __future__ import annotations
+
+import json
+import os
+
+import pytest
+import torch
+
+import luseg.runs
+from luseg.errors import LusegError
+from luseg.runs import (
+    Run,
+    atomic_torch_save,
+    atomic_write,
+    load_checkpoint,
+    run_id,
+    semantic_config,
+    write_json,
+)
+
+
+def _crash_on_replace(monkeypatch):
+    def boom(src, dst):
+        raise OSError("simulated crash between write and rename")
+
+    monkeypatch.setattr(luseg.runs.os, "replace", boom)
+
+
+def test_atomic_write_replaces_and_a_crash_keeps_the_old_file(tmp_path, monkeypatch):
+    path = tmp_path / "sub" / "metrics.jsonl"
+    atomic_write(path, "old\n")
+    atomic_write(path, b"new\n")
+    assert path.read_bytes() == b"new\n"
+    _crash_on_replace(monkeypatch)
+    with pytest.raises(OSError, match="simulated crash"):
+        atomic_write(path, "torn" * 10_000)
+    assert path.read_text() == "new\n"
+    assert sorted(p.name for p in path.parent.iterdir()) == ["metrics.jsonl"]  # no temporary left over
+
+
+def test_atomic_torch_save_crash_and_weights_only(tmp_path, monkeypatch):
+    path = tmp_path / "checkpoints" / "last.pt"
+    first = {"model": {"w": torch.arange(4.0)}, "epoch": 1, "rng": [{"torch": torch.get_rng_state()}]}
+    atomic_torch_save(first, path)
+    _crash_on_replace(monkeypatch)
+    with pytest.raises(OSError):
+        atomic_torch_save({"model": {"w": torch.zeros(10_000)}, "epoch": 2}, path)
+    back = load_checkpoint(path)
+    assert back["epoch"] == 1 and torch.equal(back["model"]["w"], torch.arange(4.0))
+    assert [p.name for p in path.parent.iterdir()] == ["last.pt"]
+
+
+def test_a_torn_checkpoint_is_a_clear_error(tmp_path):
+    path = tmp_path / "last.pt"
+    atomic_torch_save({"w": torch.ones(100)}, path)
+    path.write_bytes(path.read_bytes()[:50])  # what a non-atomic writer could leave behind
+    with pytest.raises(LusegError, match=r"last.pt: not a readable checkpoint"):
+        load_checkpoint(path)
+    with pytest.raises(LusegError, match="checkpoint not found"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_run_id_ignores_paths_and_workers_only():
+    cfg = {
+        "model_config": "luseg",
+        "model": {"name": "luseg", "encoder_depth": 18, "teacher_checkpoint": "/a/best.pt"},
+        "data": {"root": "/data/a", "num_workers": 0, "size": [64, 96]},
+        "train": {"epochs": 3, "optimizer": {"lr": 0.01}},
+        "seed": 0,
+    }
+    moved = json.loads(json.dumps(cfg))
+    moved["data"].update(root="/elsewhere", num_workers=8)
+    moved["model"]["teacher_checkpoint"] = "/b/best.pt"
+    moved["train"]["stop_after_epochs"] = 2
+    assert run_id(moved) == run_id(cfg)
+    assert run_id(cfg).startswith("luseg-") and len(run_id(cfg)) == len("luseg-") + 10
+    for key, value in (("seed", 1), ("train", {"epochs": 3, "optimizer": {"lr": 0.02}})):
+        assert run_id({**cfg, key: value}) != run_id(cfg)
+    assert "root" not in semantic_config(cfg)["data"] and cfg["data"]["root"] == "/data/a"  # input untouched
+
+
+def test_check_config_refuses_a_different_config(tmp_path):
+    run = Run(tmp_path / "run")
+    cfg = {"model": {"name": "m"}, "data": {"root": "/a"}, "train": {"epochs": 3}}
+    run.write_config(cfg)
+    run.check_config({**cfg, "data": {"root": "/b"}})  # where the data lives does not matter
+    with pytest.raises(LusegError, match=r"different config \(train.epochs\)"):
+        run.check_config({**cfg, "train": {"epochs": 4}})
+    with pytest.raises(LusegError, match="not a run folder"):
+        Run(tmp_path / "nothing").read_config()
+
+
+def test_json_files_are_strict_and_metrics_rewrite_atomically(tmp_path):
+    path = tmp_path / "eval" / "test.json"
+    write_json(path, {"mIoU": float("nan"), "iou": [1.0, float("inf")], "n": torch.tensor(3)})
+    assert json.loads(path.read_text()) == {"mIoU": None, "iou": [1.0, None], "n": 3}
+    run = Run(tmp_path)
+    run.write_metrics([{"epoch": 1, "val": {"mIoU": float("nan")}}, {"epoch": 2, "val": {"mIoU": 0.5}}])
+    assert run.read_metrics() == [{"epoch": 1, "val": {"mIoU": None}}, {"epoch": 2, "val": {"mIoU": 0.5}}]
+    assert not run.is_done()
+    run.mark_done()
+    assert run.is_done() and not [p for p in os.listdir(tmp_path) if p.endswith(".tmp")]
