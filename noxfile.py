@@ -55,3 +55,34 @@ def lint(session: nox.Session) -> None:
     session.install("-c", constraints(), *nox.project.dependency_groups(PYPROJECT, "lint"))
     session.run("ruff", "check", ".")
     session.run("ruff", "format", "--check", ".")
+
+
+@nox.session(default=False)
+def ddp_smoke(session: nox.Session) -> None:
+    """2 CPU processes (gloo) through the real torchrun path; evaluation must equal one process exactly."""
+    install(session)
+    tmp = Path(session.create_tmp())
+    data, run = tmp / "toy", tmp / "runs" / "ddp" / "luseg_rgb"
+    env = {"OMP_NUM_THREADS": "1"}
+    torchrun = ("torchrun", "--standalone", "--nproc-per-node", "2")
+    session.run("python", "-m", "luseg.ddp_check", "make-data", str(data))
+    session.run(
+        *torchrun,
+        "-m",
+        "luseg.train",
+        "--model",
+        "luseg_rgb",
+        "--profile",
+        "smoke",
+        "--data",
+        str(data),
+        "--out",
+        str(run),
+        "--force",
+        "--set",
+        "train.epochs=4",
+        "data.size=[64,64]",
+        env=env,
+    )
+    session.run(*torchrun, "-m", "luseg.evaluate", str(run), "--split", "test", env=env)
+    session.run("python", "-m", "luseg.ddp_check", "verify", str(run), env=env)
