@@ -1,0 +1,235 @@
+"""Tables I–V from run artefacts (luseg.report; issue 6 item 3, DESIGN §3.8).
+
+The golden test rebuilds the tables from the fixture runs folder tests/fixtures/runs (written by
+tests/make_report_fixture.py) and compares them byte for byte with tests/fixtures/expected/. The other
+tests recompute numbers from the counts files independently and check the honest-label branches
+(no NPO runs, no bench rows, GPU rows, no manifest).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from luseg.cli import main as cli_main
+from luseg.errors import LusegError
+from luseg.metrics import SplitCounts, bootstrap_miou, compute_metrics
+from luseg.report import TABLES, build_tables, markdown_table, write_report
+
+HERE = Path(__file__).resolve().parent
+FIXTURE = HERE / "fixtures" / "runs"
+EXPECTED = HERE / "fixtures" / "expected"
+
+
+def copy_fixture(tmp_path: Path) -> Path:
+    runs = tmp_path / "runs"
+    shutil.copytree(FIXTURE, runs, symlinks=True)
+    return runs
+
+
+def manifest_rows(runs: Path, sweep: str, label: str) -> list[dict]:
+    manifest = json.loads((runs / sweep / "sweep-smoke.json").read_text())
+    return [r for r in manifest["rows"] if r["label"] == label]
+
+
+def counts_of(runs: Path, rid: str) -> SplitCounts:
+    (path,) = [p for p in runs.glob(f"*/{rid}/eval/test_counts.npz")]
+    return SplitCounts.load_npz(path)
+
+
+def table_row(markdown: str, label: str) -> list[str]:
+    for line in markdown.splitlines():
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        if cells and cells[0] == label:
+            return cells
+    raise AssertionError(f"no row {label!r}")
+
+
+# --- golden files ------------------------------------------------------------------------------------
+
+
+def test_tables_match_the_golden_files_byte_for_byte(tmp_path):
+    out = tmp_path / "reports"
+    write_report(FIXTURE, out, "smoke", figures=False)
+    names = sorted(p.name for p in (out / "tables").iterdir())
+    assert names == sorted(f"{t}{s}" for t in TABLES for s in (".md", ".csv"))
+    for name in names:
+        got, want = (out / "tables" / name).read_bytes(), (EXPECTED / name).read_bytes()
+        assert got == want, (
+            f"{name} differs from tests/fixtures/expected/{name} (python tests/make_report_fixture.py)"
+        )
+    # Regenerating from the same runs gives the same bytes (no clock, no dict-order dependence).
+    write_report(FIXTURE, tmp_path / "again", "smoke", figures=False)
+    for name in names:
+        assert (tmp_path / "again" / "tables" / name).read_bytes() == (out / "tables" / name).read_bytes()
+
+
+def test_numbers_are_recomputed_from_the_counts_files(tmp_path):
+    tables, _ = build_tables(FIXTURE, tmp_path / "reports", "smoke")
+    md = tables["main"].markdown()
+    # LuSeg, two seeds: per-seed mIoU from the counts, mean ± sample std, bootstrap over pooled images.
+    rows = manifest_rows(FIXTURE, "main", "LuSeg")
+    counts = [counts_of(FIXTURE, r["run_id"]) for r in rows]
+    mious = [compute_metrics(c.total.matrix)["mIoU"] for c in counts]
+    cells = table_row(md, "LuSeg")
+    assert cells[1] == "0,1"
+    assert cells[9] == f"{100 * np.mean(mious):.2f} ± {100 * np.std(mious, ddof=1):.2f}"
+    pooled = counts[0].images + counts[1].images  # same test images in the same order
+    boot = bootstrap_miou(pooled, n_boot=1000, seed=0)
+    assert cells[10] == f"{100 * boot['low']:.2f}–{100 * boot['high']:.2f}"
+    # The unfinished CLFT seed is left out and named.
+    assert table_row(md, "CLFT")[1] == "0"
+    (missing,) = [r["path"] for r in manifest_rows(FIXTURE, "main", "CLFT") if r["seed"] == 1]
+    assert f"without DONE or test counts: {missing}" in md
+    # CSV holds the same numbers with more digits.
+    csv_row = next(line for line in tables["main"].csv().splitlines() if line.startswith("LuSeg,"))
+    assert f"{100 * np.mean(mious):.4f}" in csv_row.split(",")
+
+
+def test_per_scene_rows_come_from_the_scene_matrices(tmp_path):
+    tables, _ = build_tables(FIXTURE, tmp_path / "reports", "smoke")
+    md = tables["per_scene"].markdown()
+    (row,) = [r for r in manifest_rows(FIXTURE, "main", "InconSeg") if r["seed"] == 0][:1]
+    counts = counts_of(FIXTURE, row["run_id"])
+    other = counts_of(
+        FIXTURE, next(r["run_id"] for r in manifest_rows(FIXTURE, "main", "InconSeg") if r["seed"] == 1)
+    )
+    for scene in ("LR", "LF", "HR", "HF"):
+        values = [compute_metrics(c.scenes[scene].matrix)["iou_positive"] for c in (counts, other)]
+        line = next(x for x in md.splitlines() if x.startswith(f"| {scene} ") and "| InconSeg " in x)
+        cells = [c.strip() for c in line.strip("|").split("|")]
+        assert cells[3] == "2"  # images of that scene
+        assert cells[8] == f"{100 * np.mean(values):.2f} ± {100 * np.std(values, ddof=1):.2f}"
+    assert md.index("| LR ") < md.index("| LF ") < md.index("| HR ") < md.index("| HF ")
+
+
+def test_headers_state_profile_dataset_seeds_hardware_date_and_rules(tmp_path):
+    tables, _ = build_tables(FIXTURE, tmp_path / "reports", "smoke")
+    header = "\n".join(tables["main"].header)
+    for text in ("Profile: smoke", "LunarSeg-sim", "generator seed 7", "48 frames", "96×64 (W×H)", "Seeds: 0, 1", "x86_64 (cpu, 2 threads",
+                 "2025-06-01 to 2025-06-02", "nanmean over the", "best validation mIoU"):  # fmt: skip
+        assert text in header, text
+    md = tables["main"].markdown()
+    ours, paper = md.split("## Published numbers")
+    assert (
+        "88.35" not in ours
+        and "| LuSeg       |             88.35 |             97.23 |             92.79 |" in paper
+    )
+    assert "not given in spec" in paper
+    tables, _ = build_tables(FIXTURE, tmp_path / "reports", "smoke", timestamp="2030-01-01")
+    assert "- Date: 2030-01-01" in tables["main"].markdown()
+
+
+def test_ablation_runtime_column_matches_bench_rows_by_model_and_size(tmp_path):
+    tables, _ = build_tables(FIXTURE, tmp_path / "reports", "smoke")
+    md = tables["ablation"].markdown()
+    bench = json.loads((FIXTURE / "runtime" / "bench-smoke.json").read_text())
+    fp32 = {b["model"]: b["median_ms"] for b in bench if b["precision"] == "fp32"}
+    assert "Latency ms (cpu, fp32, batch 1)" in md
+    assert table_row(md, "Depth only")[-1] == f"{fp32['luseg_depth']:.2f}"
+    assert table_row(md, "RGB only")[-1] == f"{fp32['luseg_rgb']:.2f}"
+    assert table_row(md, "RGB+depth, no CDFM (λ = 0)")[-1] == f"{fp32['luseg']:.2f}"
+    # The RGB-only and LuSeg rows live in main/ (shared runs), found by run id.
+    assert "10 finished runs of the 10" in md
+
+
+# --- honest labels when something is missing ---------------------------------------------------------
+
+
+def test_no_npo_runs_and_no_bench_rows_say_so(tmp_path):
+    runs = copy_fixture(tmp_path)
+    shutil.rmtree(runs / "npo")
+    shutil.rmtree(runs / "runtime")
+    tables, _ = build_tables(runs, tmp_path / "reports", "smoke")
+    npo = tables["npo"].markdown()
+    assert "No NPO runs exist yet" in npo and "--npo-root" in npo and "83.88" in npo
+    runtime = tables["runtime"].markdown()
+    assert "no GPU numbers exist yet" in runtime and "No bench rows yet" in runtime
+    assert table_row(tables["ablation"].markdown(), "Depth only")[-1] == "not measured"
+
+
+def test_gpu_rows_from_reports_bench_get_their_own_column(tmp_path):
+    out = tmp_path / "reports"
+    (out / "bench").mkdir(parents=True)
+    row = {"model": "luseg", "size": "64x96", "batch": 1, "precision": "fp32", "device": "cuda",
+           "median_ms": 3.25, "p90_ms": 3.5, "hardware": {"device_name": "NVIDIA H100"}}  # fmt: skip
+    (out / "bench" / "gpu.json").write_text(json.dumps({"rows": [row]}))
+    tables, _ = build_tables(FIXTURE, out, "smoke")
+    runtime = tables["runtime"].markdown()
+    assert (
+        "no GPU numbers" not in runtime and "NVIDIA H100" in runtime and "reports/bench/gpu.json" in runtime
+    )
+    ablation = tables["ablation"].markdown()
+    assert "Latency ms (cuda, fp32, batch 1)" in ablation
+    assert table_row(ablation, "RGB+depth+CDFM (LuSeg)")[-2:] == ["22.50", "3.25"]
+    assert table_row(ablation, "Depth only")[-2:] == ["29.50", "not measured"]
+    (out / "bench" / "bad.json").write_text("{not json")
+    with pytest.raises(LusegError, match=r"bad\.json"):
+        build_tables(FIXTURE, out, "smoke")
+
+
+def test_without_manifests_rows_are_grouped_by_config_and_teachers_left_out(tmp_path):
+    runs = copy_fixture(tmp_path)
+    for path in runs.glob("*/sweep-*.json"):
+        path.unlink()
+    tables, _ = build_tables(runs, tmp_path / "reports", "smoke")
+    md = tables["main"].markdown()
+    assert "no sweep manifest" in md
+    labels = [r[0] for r in tables["main"].rows]
+    assert labels == ["PotCrackSeg", "CLFT", "InconSeg", "LuSeg"]  # the luseg_rgb teachers are not rows
+    assert table_row(md, "LuSeg")[1] == "0,1"
+
+
+def test_profile_must_be_named_when_several_exist(tmp_path):
+    runs = copy_fixture(tmp_path)
+    manifest = json.loads((runs / "main" / "sweep-smoke.json").read_text())
+    (runs / "main" / "sweep-cpu.json").write_text(json.dumps({**manifest, "profile": "cpu", "rows": []}))
+    with pytest.raises(LusegError, match="pass --profile"):
+        build_tables(runs, tmp_path / "reports")
+    tables, _ = build_tables(runs, tmp_path / "reports", "smoke")
+    assert tables["main"].rows
+
+
+def test_markdown_table_pads_and_aligns():
+    text = markdown_table(["Method", "mIoU"], [["A", "1.00"], ["Longer", "10.00"]])
+    assert text == "| Method |  mIoU |\n| ------ | ----: |\n| A      |  1.00 |\n| Longer | 10.00 |\n"
+
+
+# --- command line and figures ------------------------------------------------------------------------
+
+
+def test_luseg_report_cli_and_python_m_write_tables_and_figures(tmp_path, capsys):
+    out = tmp_path / "reports"
+    assert cli_main(["report", "--runs", str(FIXTURE), "--out", str(out), "--profile", "smoke"]) == 0
+    assert "wrote" in capsys.readouterr().out
+    figures = sorted(p.name for p in (out / "figures").iterdir())
+    assert figures == [f"{t}_{k}.png" for t in ("ablation", "main", "npo") for k in ("curves", "iou")]
+    for name in figures:
+        assert (out / "figures" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for name in ("main.md", "runtime.csv"):
+        assert (out / "tables" / name).read_bytes() == (EXPECTED / name).read_bytes()
+    rc = subprocess.run(
+        [sys.executable, "-m", "luseg.report", "--runs", str(FIXTURE), "--out", str(tmp_path / "m"),
+         "--profile", "smoke", "--no-figures"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert rc.returncode == 0, rc.stderr
+    assert (tmp_path / "m" / "tables" / "ablation.md").read_bytes() == (EXPECTED / "ablation.md").read_bytes()
+    assert not (tmp_path / "m" / "figures").exists()
+    assert cli_main(["report", "--runs", str(tmp_path / "nowhere"), "--out", str(out)]) == 2
+
+
+def test_metric_means_skip_nan_seeds():
+    from luseg.report import cell, mean_std
+
+    assert cell([0.5, math.nan]) == "50.00"
+    assert cell([]) == "n/a"
+    m, s, n = mean_std([0.1, 0.3])
+    assert (round(m, 6), round(s, 6), n) == (0.2, round(float(np.std([0.1, 0.3], ddof=1)), 6), 2)
