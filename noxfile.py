@@ -86,3 +86,20 @@ def ddp_smoke(session: nox.Session) -> None:
     )
     session.run(*torchrun, "-m", "luseg.evaluate", str(run), "--split", "test", env=env)
     session.run("python", "-m", "luseg.ddp_check", "verify", str(run), env=env)
+
+
+@nox.session(default=False)
+def reproduce_tables(session: nox.Session) -> None:
+    """The main job: simulate LunarSeg-sim if missing, run the sweeps, rebuild reports/ (default --profile cpu).
+
+    Arguments after `--` go to `luseg reproduce`: `--profile smoke|cpu|paper`, `--npo-root ROOT`, `--device`.
+    """
+    install(session)
+    session.run("luseg", "reproduce", *session.posargs)
+
+
+@nox.session(default=False)
+def tables(session: nox.Session) -> None:
+    """Rebuild reports/ from the runs/ already there (no training)."""
+    install(session)
+    session.run("luseg", "report", "--runs", "runs", "--out", "reports", *session.posargs)

@@ -25,6 +25,7 @@ PROVIDERS = (
     "luseg.report",
     "luseg.bench",
     "luseg.viz",
+    "luseg.reproduce",
 )
 
 Handler = Callable[[argparse.Namespace], int | None]

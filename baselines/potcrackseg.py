@@ -1,0 +1,251 @@
+"""PotCrackSeg (lab-sun/PotCrackSeg, IEEE T-IV 2024) as a registered model `potcrackseg` (spec baselines.md §2).
+
+Data flow (spec §2.1–2.4): two independent SegFormer MiT encoders (`luseg.nn.mit`; RGB, and depth
+replicated to 3 channels) → per modality an All-MLP head (per-stage Linear C_i→E, upsample to 1/4,
+concat [4,3,2,1], conv1×1 4E→E + BN + ReLU + Dropout2d(0.1), conv1×1 E→K = P_X; E = 512) → fusion trunk
+(per-stage sums rgb_i + depth_i of the upsampled embeddings, concat, conv1×1 4E→E + BN + ReLU = F) →
+dual complementary module DRC (per modality M_X = conv1×1 E→K (F); Comp_X = M_X + ReLU(BN(conv3×3 M_X));
+Fus_X = conv1×1 2K→K [P_X, Comp_X]) → Fus_rgb, Fus_depth upsampled to the input → voting conv3×3 2K→K = Final.
+Loss (spec §2.5): 0.5 · [CE(P_rgb, y4) + CE(Comp_rgb, m_rgb) + CE(P_depth, y4) + CE(Comp_depth, m_depth)]
++ CE(Final, y), y4 the nearest-downsampled label, m_X = `complement_target(P_X, y4)`.
+
+Faithful to the reference code:
+- the fusion trunk adds per-stage embeddings and has its own fuse conv (the code, not the paper figure);
+- stochastic depth 0.1 with the code's constant stage-2 rate (RGB stream rate of index `cur`, depth stream
+  of `cur + 1`; `drop_path_quirk: true`), trunc-normal / normal(√(2/fan_out)) encoder init;
+- head BatchNorms eps 1e-3, momentum 0.1, weight 1 / bias 0; every head Conv2d (MLP fuse and predictor
+  convs, trunk, DRC) Kaiming-normal fan_in / ReLU gain with its bias at PyTorch's default; MLP Linears and
+  the voting conv keep PyTorch's default init;
+- RGB only /255 (the config's ImageNet normalisation is never applied: `rgb_norm: none`); depth as the
+  dataset normalises it (the reference: per-image max), replicated to 3 channels inside the model;
+- the CE terms on Fus_rgb↑ / Fus_depth↑ are commented out in the code and absent here; no class weights.
+
+Deviations (spec §2.9 adaptation, or named switches):
+- K = 3 lunar classes and ignore_index 255 on every CE term (the reference uses none); 255 propagates
+  through the nearest downsampling, so complement targets are 255 at ignored pixels;
+- the two encoder streams are two `MixTransformer` modules (`encoder_rgb`, `encoder_depth`) instead of one
+  module with `extra_`-prefixed copies; a `mit_bX.pth` file loads into both, as the reference's loader does;
+- `rgb_norm: imagenet` (improved recipe) applies the ImageNet mean/std the reference config defines but
+  never uses; `drop_path_quirk: false` gives upstream SegFormer's linear rates in stage 2;
+- `backbone: tiny` and `embed_dim` < 512 are non-paper sizes for CPU/CI runs; `mit:` overrides widths etc.;
+- iterations per epoch come from the real loader (the trainer's business; the reference hard-codes 1151).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from luseg import IGNORE_INDEX, NUM_CLASSES
+from luseg.errors import LusegError
+from luseg.models.registry import register_model
+from luseg.nn.mit import MixTransformer, build_mit, linear_drop_path_rates, mit_config
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+OUTPUT_KEYS = ("p_rgb", "comp_rgb", "fus_rgb", "p_depth", "comp_depth", "fus_depth", "logits")
+
+
+def complement_target(pred_logits: Tensor, label: Tensor) -> Tensor:
+    """m_X of spec §2.5: the label where the branch's own argmax is wrong, 0 (background) where it is right.
+
+    `pred_logits` [B,K,h,w], `label` [B,h,w] at the same size. No gradient flows (argmax). Ignored pixels
+    (255) never equal an argmax, so they stay 255 and drop out of the CE.
+    """
+    wrong = pred_logits.detach().argmax(dim=1) != label
+    return torch.where(wrong, label, torch.zeros_like(label))
+
+
+def downsample_label(label: Tensor, size: Sequence[int]) -> Tensor:
+    """Nearest-neighbour label downsampling (as the reference's F.interpolate on the label), 255 kept."""
+    if tuple(label.shape[-2:]) == tuple(size):
+        return label
+    return F.interpolate(label[:, None].float(), size=tuple(size), mode="nearest")[:, 0].long()
+
+
+def potcrackseg_drop_path_rates(depths: Sequence[int], rate: float, stream: str) -> list[list[float]]:
+    """The reference's rates (spec §2.1): linear 0…rate, but stage 2 constant at index cur (RGB) / cur+1 (depth)."""
+    flat = [r for stage in linear_drop_path_rates(depths, rate) for r in stage]
+    rates = linear_drop_path_rates(depths, rate)
+    cur = depths[0] + (1 if stream == "depth" else 0)
+    rates[1] = [flat[min(cur, len(flat) - 1)]] * depths[1]
+    return rates
+
+
+def _conv_bn_relu(cin: int, cout: int, eps: float, momentum: float) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, 1), nn.BatchNorm2d(cout, eps=eps, momentum=momentum), nn.ReLU())
+
+
+class MLPHead(nn.Module):
+    """One modality's SegFormer All-MLP head (spec §2.2 steps 1–4); also exposes the upsampled embeddings."""
+
+    def __init__(
+        self, dims: Sequence[int], embed_dim: int, num_classes: int, dropout: float, eps: float, mom: float
+    ):
+        super().__init__()
+        self.linear_c = nn.ModuleList(nn.Linear(c, embed_dim) for c in dims)
+        self.linear_fuse = _conv_bn_relu(4 * embed_dim, embed_dim, eps, mom)
+        self.dropout = nn.Dropout2d(dropout)
+        self.linear_pred = nn.Conv2d(embed_dim, num_classes, 1)
+
+    def embed(self, feats: Sequence[Tensor]) -> list[Tensor]:
+        """Per-stage E-channel maps, all at the stage-1 (1/4) size, in stage order 1..4."""
+        size = feats[0].shape[-2:]
+        out = []
+        for f, lin in zip(feats, self.linear_c):
+            b, _, h, w = f.shape
+            e = lin(f.flatten(2).transpose(1, 2)).transpose(1, 2).reshape(b, -1, h, w)
+            if e.shape[-2:] != size:
+                e = F.interpolate(e, size=size, mode="bilinear", align_corners=False)
+            out.append(e)
+        return out
+
+    def predict(self, embeds: Sequence[Tensor]) -> Tensor:
+        x = self.linear_fuse(torch.cat(embeds[::-1], dim=1))  # order [4, 3, 2, 1]
+        return self.linear_pred(self.dropout(x))
+
+
+class ComplementBranch(nn.Module):
+    """One half of DRC (spec §2.3): M = conv1×1(F); Comp = M + ReLU(BN(conv3×3 M)); Fus = conv1×1 [P, Comp]."""
+
+    def __init__(self, embed_dim: int, num_classes: int, eps: float, mom: float) -> None:
+        super().__init__()
+        k = num_classes
+        self.missing = nn.Conv2d(embed_dim, k, 1)
+        self.refine = nn.Sequential(
+            nn.Conv2d(k, k, 3, padding=1), nn.BatchNorm2d(k, eps=eps, momentum=mom), nn.ReLU()
+        )
+        self.fuse = nn.Conv2d(2 * k, k, 1)
+
+    def forward(self, trunk: Tensor, pred: Tensor) -> tuple[Tensor, Tensor]:
+        m = self.missing(trunk)
+        comp = m + self.refine(m)
+        return comp, self.fuse(torch.cat([pred, comp], dim=1))
+
+
+class DRC(nn.Module):
+    """Dual semantic-feature complementary module: one ComplementBranch per modality (spec §2.3)."""
+
+    def __init__(self, embed_dim: int, num_classes: int, eps: float, mom: float) -> None:
+        super().__init__()
+        self.rgb = ComplementBranch(embed_dim, num_classes, eps, mom)
+        self.depth = ComplementBranch(embed_dim, num_classes, eps, mom)
+
+    def forward(self, trunk: Tensor, p_rgb: Tensor, p_depth: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        comp_rgb, fus_rgb = self.rgb(trunk, p_rgb)
+        comp_depth, fus_depth = self.depth(trunk, p_depth)
+        return comp_rgb, comp_depth, fus_rgb, fus_depth
+
+
+class DecoderHead(nn.Module):
+    """Both MLP heads, the fusion trunk and DRC — the reference's decoder head (spec §2.7: 4,209,386 at K=3)."""
+
+    def __init__(
+        self, dims: Sequence[int], embed_dim: int, num_classes: int, dropout: float, eps: float, mom: float
+    ):
+        super().__init__()
+        self.head_rgb = MLPHead(dims, embed_dim, num_classes, dropout, eps, mom)
+        self.head_depth = MLPHead(dims, embed_dim, num_classes, dropout, eps, mom)
+        self.trunk = _conv_bn_relu(4 * embed_dim, embed_dim, eps, mom)
+        self.drc = DRC(embed_dim, num_classes, eps, mom)
+        for m in self.modules():
+            if isinstance(m, nn.Conv2d):
+                nn.init.kaiming_normal_(m.weight, mode="fan_in", nonlinearity="relu")
+            elif isinstance(m, nn.BatchNorm2d):
+                nn.init.ones_(m.weight)
+                nn.init.zeros_(m.bias)
+
+    def forward(self, feats_rgb: Sequence[Tensor], feats_depth: Sequence[Tensor]) -> dict[str, Tensor]:
+        e_rgb, e_depth = self.head_rgb.embed(feats_rgb), self.head_depth.embed(feats_depth)
+        p_rgb, p_depth = self.head_rgb.predict(e_rgb), self.head_depth.predict(e_depth)
+        sums = [a + b for a, b in zip(e_rgb, e_depth)]
+        trunk = self.trunk(torch.cat(sums[::-1], dim=1))
+        comp_rgb, comp_depth, fus_rgb, fus_depth = self.drc(trunk, p_rgb, p_depth)
+        return {
+            "p_rgb": p_rgb,
+            "comp_rgb": comp_rgb,
+            "fus_rgb": fus_rgb,
+            "p_depth": p_depth,
+            "comp_depth": comp_depth,
+            "fus_depth": fus_depth,
+            "trunk": trunk,
+        }
+
+
+@register_model("potcrackseg")
+class PotCrackSeg(nn.Module):
+    """PotCrackSeg-XB: `backbone` b0…b5 (paper variants; train.py default b2) or the non-paper `tiny`."""
+
+    def __init__(
+        self,
+        backbone: str = "b2",
+        num_classes: int = NUM_CLASSES,
+        embed_dim: int = 512,
+        dropout: float = 0.1,
+        drop_path_rate: float = 0.1,
+        drop_path_quirk: bool = True,
+        pretrained: str | None = None,
+        aux_weight: float = 0.5,
+        bn_eps: float = 1e-3,
+        bn_momentum: float = 0.1,
+        rgb_norm: str = "none",
+        mit: Mapping[str, Any] | None = None,
+    ) -> None:
+        super().__init__()
+        if rgb_norm not in ("none", "imagenet"):
+            raise LusegError(f"potcrackseg: rgb_norm must be 'none' or 'imagenet' (got {rgb_norm!r})")
+        self.encoder_rgb = self._encoder(backbone, mit, drop_path_rate, drop_path_quirk, "rgb", pretrained)
+        self.encoder_depth = self._encoder(
+            backbone, mit, drop_path_rate, drop_path_quirk, "depth", pretrained
+        )
+        dims = self.encoder_rgb.embed_dims
+        self.decode_head = DecoderHead(dims, embed_dim, num_classes, dropout, bn_eps, bn_momentum)
+        self.vote = nn.Conv2d(2 * num_classes, num_classes, 3, padding=1)  # PyTorch default init (spec §2.3)
+        self.aux_weight = float(aux_weight)
+        self.rgb_norm = rgb_norm
+        self.register_buffer("rgb_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("rgb_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    @staticmethod
+    def _encoder(
+        backbone: str,
+        mit: Mapping[str, Any] | None,
+        rate: float,
+        quirk: bool,
+        stream: str,
+        pretrained: str | None,
+    ) -> MixTransformer:
+        depths = mit_config(backbone, **(mit or {})).depths
+        rates = potcrackseg_drop_path_rates(depths, rate, stream) if quirk else None
+        return build_mit(
+            backbone, drop_path_rate=rate, drop_path_rates=rates, pretrained=pretrained, **(mit or {})
+        )
+
+    def forward(self, batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
+        rgb, depth = batch["rgb"], batch["depth"]
+        if self.rgb_norm == "imagenet":
+            rgb = (rgb - self.rgb_mean) / self.rgb_std
+        out = self.decode_head(self.encoder_rgb(rgb), self.encoder_depth(depth.expand(-1, 3, -1, -1)))
+        size = rgb.shape[-2:]
+        for key in ("fus_rgb", "fus_depth"):
+            out[key] = F.interpolate(out[key], size=size, mode="bilinear", align_corners=False)
+        out["logits"] = self.vote(torch.cat([out["fus_rgb"], out["fus_depth"]], dim=1))
+        return out
+
+    def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
+        """Spec §2.5 with ignore_index 255: total = aux_weight · (four 1/4-scale terms) + CE(Final, y)."""
+        label = batch["label"]
+        y4 = downsample_label(label, outputs["p_rgb"].shape[-2:])
+        terms = {"main": F.cross_entropy(outputs["logits"], label, ignore_index=IGNORE_INDEX)}
+        for x in ("rgb", "depth"):
+            p, comp = outputs[f"p_{x}"], outputs[f"comp_{x}"]
+            terms[f"p_{x}"] = F.cross_entropy(p, y4, ignore_index=IGNORE_INDEX)
+            terms[f"comp_{x}"] = F.cross_entropy(comp, complement_target(p, y4), ignore_index=IGNORE_INDEX)
+        aux = terms["p_rgb"] + terms["comp_rgb"] + terms["p_depth"] + terms["comp_depth"]
+        terms["aux"] = aux
+        terms["total"] = self.aux_weight * aux + terms["main"]
+        return terms

@@ -1,0 +1,28 @@
+# PotCrackSeg (lab-sun/PotCrackSeg, T-IV 2024), specs/baselines.md §2; code: baselines/potcrackseg.py.
+# `paper` = PotCrackSeg-2B as train.py builds it. smoke/cpu use smaller, NON-paper sizes (documented below).
+model:
+  name: potcrackseg
+  backbone: b2            # MiT-B2 = PotCrackSeg-2B (train.py default); b4 = the released PotCrackSeg-4B
+  embed_dim: 512          # All-MLP embedding dim E (spec §2.2)
+  pretrained: null        # local SegFormer ImageNet-1k mit_b2.pth; null = the random init of spec §2.1
+  drop_path_rate: 0.1
+  drop_path_quirk: true   # the code's constant stage-2 drop-path rate (spec §2.1)
+  rgb_norm: none          # reference: RGB /255 only (ImageNet normalisation defined, never applied)
+  aux_weight: 0.5         # total = 0.5 · L_aux + L_main (spec §2.5)
+  bn_eps: 1.0e-3
+  bn_momentum: 0.1
+recipes:
+  reference: recipes/potcrackseg_reference.yaml
+  improved: recipes/potcrackseg_improved.yaml
+profiles:
+  # Non-paper: MiT "tiny" (widths 16/32/64/128, one block per stage) and E = 32, for CI in seconds;
+  # no warm-up (the smoke profile trains one epoch).
+  smoke:
+    model: {backbone: tiny, embed_dim: 32}
+    train: {schedule: {warmup_epochs: 0}}
+  # Non-paper: MiT-B0 encoders (the PotCrackSeg-0B widths) with E = 256 instead of 512, so a 2-core CPU
+  # trains it at 96x128; warm-up shortened to 1 epoch because the cpu profile trains 8 epochs, not 500.
+  cpu:
+    model: {backbone: b0, embed_dim: 256}
+    train: {schedule: {warmup_epochs: 1}}
+  paper: {}
