@@ -1,14 +1,17 @@
 """A tiny model registry (timm style): `@register_model("name")`, `build_model(cfg)`, `list_models()`.
 
 A model config is a mapping with `name` plus the keyword arguments of the registered builder, e.g.
-`{"name": "luseg", "encoder_depth": 152}`. Modules that register models are imported on first use:
-LuSeg's own (`MODEL_MODULES`) and plug-ins such as `baselines` (`PLUGINS`), so `luseg` never imports
-the baselines directly and a new fusion variant is one module plus one line here or in a plug-in.
+`{"name": "luseg", "encoder_depth": 152}`. On first use the registry imports every module of the
+packages in `MODEL_PACKAGES` — LuSeg's own `luseg.models` and the `baselines` plug-in — so `luseg` never
+imports the baselines by name, and a new fusion variant is one module dropped into either package (plus
+its YAML in experiments/models/), with no list to edit.
 """
 
 from __future__ import annotations
 
+import importlib
 import inspect
+import pkgutil
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -17,8 +20,7 @@ from torch import nn
 from luseg.errors import LusegError
 from luseg.plugins import import_optional
 
-MODEL_MODULES = ("luseg.models.luseg",)
-PLUGINS = ("baselines",)
+MODEL_PACKAGES = ("luseg.models", "baselines")
 
 _REGISTRY: dict[str, Callable[..., nn.Module]] = {}
 _loaded = False
@@ -39,8 +41,12 @@ def _load_modules() -> None:
     if _loaded:
         return
     _loaded = True
-    for module in MODEL_MODULES + PLUGINS:
-        import_optional(module)
+    for name in MODEL_PACKAGES:
+        package = import_optional(name)
+        if package is None:
+            continue
+        for info in pkgutil.iter_modules(package.__path__, prefix=f"{name}."):
+            importlib.import_module(info.name)
 
 
 def list_models() -> list[str]:
