@@ -1,0 +1,376 @@
+"""The LuSeg networks: Stage I `luseg_rgb`, Stage II `luseg` (the final LuSeg), and `luseg_depth`.
+
+Spec: luseg.md §1 (networks), §2 (CDFM and NT-Xent), §3 (losses), §9 (quirks), §11 (project decisions).
+
+- `luseg_rgb` (reference LuSeg_RGB): RGB ResNet encoder + five up-blocks; at every decoder stage the
+  decoder feature and the encoder skip are concatenated → conv3×3 (bias) → BN (no ReLU); the stem skip
+  (before max-pool) first passes its own conv3×3 64→128 (`skip_tranform_rgb`, sic). Loss: Lovász-Softmax.
+- `luseg` (reference LuSeg_S): RGB and depth encoders, element-wise sum of the two layer4 maps, one
+  decoder (`deconv*_rgb`) whose skips concatenate both modalities ([decoder, rgb, depth]). Loss:
+  Lovász + λ·NT-Xent(x1, x2) with x2 = the frozen Stage I RGB layer4 and x1 = the depth layer4
+  (`contrast_source='depth'`, the paper) or the Stage II RGB layer4 (`'rgb'`, what the reference code
+  computes, §2.4). CDFM has no parameters (§2.1): it is the frozen teacher plus this loss term.
+- `luseg_depth`: the depth-only network of the ablation, the Stage I structure on the depth encoder
+  (1-channel stem = channel mean). The reference LuSeg_Depth class is never used and its decoder is not
+  specified, so this structure (concatenated skips, names `*_depth`) is a project choice.
+
+Faithful at ResNet-152 / 3 classes: layer for layer the reference structure, with the reference module
+names (`encoder_rgb_conv1` …, `deconv5_rgb` … `deconv1_rgb`, `decoder_cat1`–`4` / `decoder_bn1`–`4` for
+stages 5, 4, 3, 2, `skip_tranform_rgb` / `skip_tranform_depth`), so the used keys of the released
+checkpoint map one to one. Deviations, each deliberate:
+- the reference's unused modules are not built (LuSeg_S's depth decoder and RGF fusion modules,
+  LuSeg_RGB's depth encoder/decoder), so the released checkpoint's unused keys (deconv*_depth, fusion*)
+  are skipped by `load_reference_checkpoint` (every used key must match, strictly);
+- ignore index 255 in the loss (§11.1) instead of the reference's −1;
+- the teacher runs under no_grad and only when training with λ > 0 (the reference runs it without
+  no_grad, so gradients pile up in its unused .grad buffers; its weights never change either way, §2.2);
+- the Stage I encoder taps only are computed for the teacher (its decoder output is never used);
+- `logits_bn_relu` (default True = reference) switches off the BN+ReLU on the logits (§1.4, §11.3);
+- `stage2_rgb_init='stage1'` (§11.6) copies the trained Stage I RGB encoder into the Stage II one;
+- other widths than ResNet-152 keep the same rules: decoder stage k outputs the width of skip k, and
+  the stem skip conv is 64→128 at every depth.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from luseg import IGNORE_INDEX, NUM_CLASSES
+from luseg.errors import LusegError
+from luseg.losses import lovasz_softmax, nt_xent
+from luseg.models.registry import register_model
+from luseg.nn.blocks import UpBlock, check_input_size, conv3x3
+from luseg.nn.resnet import attach_encoder, build_resnet, encode, out_channels
+
+STEM_SKIP_WIDTH = 128  # the stem skip conv 64→128 and the width after up-block 2 (spec luseg.md §1.5)
+TEACHER_MISSING = (
+    "luseg Stage II needs a Stage I teacher: pass teacher_checkpoint (a luseg_rgb state_dict file)"
+)
+
+
+class _ConcatSkipNet(nn.Module):
+    """ResNet encoder(s) for `modalities` + one five-block decoder with concatenated skips (§1.5)."""
+
+    def __init__(
+        self,
+        modalities: tuple[str, ...],
+        decoder: str,
+        encoder_depth: int,
+        num_classes: int,
+        pretrained: str | None,
+        logits_bn_relu: bool,
+        lovasz_classes: str | list[int],
+        lovasz_per_image: bool,
+        ignore_index: int,
+    ) -> None:
+        super().__init__()
+        self.modalities = modalities
+        self.decoder_name = decoder
+        self.encoder_depth = encoder_depth
+        self.num_classes = num_classes
+        self.lovasz_classes = lovasz_classes
+        self.lovasz_per_image = lovasz_per_image
+        self.ignore_index = ignore_index
+        # Recorded by runs: which encoders started from a pretrained file (None = random init).
+        self.pretrained_from: dict[str, str | None] = {}
+        for mod in modalities:
+            resnet = build_resnet(encoder_depth, 3 if mod == "rgb" else 1, pretrained)
+            attach_encoder(self, f"encoder_{mod}", resnet)
+            self.pretrained_from[f"encoder_{mod}"] = resnet.pretrained_from
+        c = out_channels(encoder_depth)
+        n = len(modalities)
+        for mod in modalities:
+            self.add_module(f"skip_tranform_{mod}", conv3x3(c[0], STEM_SKIP_WIDTH))
+        ins = (c[4], c[3], c[2], c[1], STEM_SKIP_WIDTH)
+        outs = (c[3], c[2], c[1], STEM_SKIP_WIDTH, num_classes)
+        for stage, cin, cout in zip((5, 4, 3, 2, 1), ins, outs):
+            block = UpBlock(cin, cout, bn_relu_out=logits_bn_relu or stage != 1)
+            self.add_module(f"deconv{stage}_{decoder}", block)
+        # decoder_cat1..4 fuse at stages 5..2: concat [decoder, skip per modality] → conv3×3 → BN, no ReLU.
+        for i, width in enumerate(outs[:4], start=1):
+            self.add_module(f"decoder_cat{i}", conv3x3(width * (1 + n), width))
+            self.add_module(f"decoder_bn{i}", nn.BatchNorm2d(width))
+
+    def inputs(self, batch: Mapping[str, Any], mod: str) -> Tensor:
+        x = batch[mod]
+        check_input_size(x, type(self).__name__)
+        return x
+
+    def decode(self, bottleneck: Tensor, taps: list[list[Tensor]]) -> Tensor:
+        """Decoder over the bottleneck map and each modality's taps [stem, layer1, layer2, layer3, layer4]."""
+        d = self.decoder_name
+        x = bottleneck
+        for i, stage in enumerate((5, 4, 3, 2), start=1):
+            x = getattr(self, f"deconv{stage}_{d}")(x)
+            if stage == 2:
+                skips = [getattr(self, f"skip_tranform_{m}")(t[0]) for m, t in zip(self.modalities, taps)]
+            else:
+                skips = [t[stage - 2] for t in taps]  # stage 5 ← layer3 … stage 3 ← layer1
+            x = getattr(self, f"decoder_bn{i}")(
+                getattr(self, f"decoder_cat{i}")(torch.cat([x, *skips], dim=1))
+            )
+        return getattr(self, f"deconv1_{d}")(x)
+
+    def lovasz(self, logits: Tensor, labels: Tensor) -> Tensor:
+        probs = F.softmax(logits.float(), dim=1)
+        return lovasz_softmax(
+            probs,
+            labels,
+            classes=self.lovasz_classes,
+            per_image=self.lovasz_per_image,
+            ignore_index=self.ignore_index,
+        )
+
+
+@register_model("luseg_rgb")
+class LusegRGB(_ConcatSkipNet):
+    """Stage I (reference LuSeg_RGB, spec luseg.md §1.5): RGB only, Lovász-Softmax loss (§3)."""
+
+    def __init__(
+        self,
+        encoder_depth: int = 152,
+        num_classes: int = NUM_CLASSES,
+        pretrained: str | None = None,
+        logits_bn_relu: bool = True,
+        lovasz_classes: str | list[int] = "present",
+        lovasz_per_image: bool = False,
+        ignore_index: int = IGNORE_INDEX,
+    ) -> None:
+        super().__init__(
+            ("rgb",),
+            "rgb",
+            encoder_depth,
+            num_classes,
+            pretrained,
+            logits_bn_relu,
+            lovasz_classes,
+            lovasz_per_image,
+            ignore_index,
+        )
+
+    def encode_rgb(self, rgb: Tensor) -> list[Tensor]:
+        return encode(self, "encoder_rgb", rgb)
+
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        taps = self.encode_rgb(self.inputs(batch, "rgb"))
+        return {"logits": self.decode(taps[4], [taps]), "feat_rgb": taps[4].flatten(1)}
+
+    def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        lov = self.lovasz(outputs["logits"], batch["label"])
+        return {"total": lov, "lovasz": lov}
+
+
+@register_model("luseg_depth")
+class LusegDepth(_ConcatSkipNet):
+    """Depth-only ablation network: the Stage I structure on a 1-channel depth encoder; Lovász loss."""
+
+    def __init__(
+        self,
+        encoder_depth: int = 152,
+        num_classes: int = NUM_CLASSES,
+        pretrained: str | None = None,
+        logits_bn_relu: bool = True,
+        lovasz_classes: str | list[int] = "present",
+        lovasz_per_image: bool = False,
+        ignore_index: int = IGNORE_INDEX,
+    ) -> None:
+        super().__init__(
+            ("depth",),
+            "depth",
+            encoder_depth,
+            num_classes,
+            pretrained,
+            logits_bn_relu,
+            lovasz_classes,
+            lovasz_per_image,
+            ignore_index,
+        )
+
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        taps = encode(self, "encoder_depth", self.inputs(batch, "depth"))
+        return {"logits": self.decode(taps[4], [taps]), "feat_depth": taps[4].flatten(1)}
+
+    def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        lov = self.lovasz(outputs["logits"], batch["label"])
+        return {"total": lov, "lovasz": lov}
+
+
+def read_state_dict(path: str | Path, what: str) -> dict[str, Tensor]:
+    """A model state_dict from a file: a plain state_dict, or a checkpoint dict holding one under
+    `model` / `state_dict`; a DDP `module.` prefix is stripped. Loaded with weights_only=True."""
+    path = Path(path)
+    if not path.is_file():
+        raise LusegError(f"{path}: {what} not found")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:
+        raise LusegError(f"{path}: cannot read {what} ({type(err).__name__}: {err})") from None
+    for key in ("model", "state_dict"):
+        if isinstance(state, dict) and isinstance(state.get(key), dict):
+            state = state[key]
+    if not isinstance(state, dict) or not all(isinstance(v, Tensor) for v in state.values()):
+        raise LusegError(f"{path}: {what} is not a state_dict of tensors")
+    if state and all(k.startswith("module.") for k in state):
+        state = {k.removeprefix("module."): v for k, v in state.items()}
+    return state
+
+
+def load_teacher(path: str | Path, encoder_depth: int, num_classes: int) -> LusegRGB:
+    """The frozen Stage I network from a luseg_rgb state_dict file: eval mode, no gradients (§2.2)."""
+    state = read_state_dict(path, "Stage I teacher checkpoint")
+    head_bn = "deconv1_rgb.transbn.weight" in state  # the head quirk of the Stage I run, read from its keys
+    teacher = LusegRGB(encoder_depth, num_classes, None, logits_bn_relu=head_bn)
+    try:
+        teacher.load_state_dict(state, strict=True)
+    except RuntimeError as err:
+        detail = " ".join(str(err).split())[:300]
+        raise LusegError(
+            f"{path}: not a luseg_rgb (ResNet-{encoder_depth}, {num_classes} classes) state_dict ({detail})"
+        ) from None
+    teacher.requires_grad_(False)
+    return teacher.eval()
+
+
+@register_model("luseg")
+class Luseg(_ConcatSkipNet):
+    """Stage II = the final LuSeg (reference LuSeg_S, spec luseg.md §1.5–1.6, §2, §3).
+
+    forward(batch) → {"logits", "feat_rgb", "feat_depth"} (+ "feat_teacher" when training with λ > 0);
+    features are the flattened layer4 maps [B, C·h·w]. loss → {"total", "lovasz", "contrastive"}.
+
+    The Stage I teacher is held outside the module tree: not in parameters(), not in state_dict(),
+    always in eval mode with requires_grad False, moved along by .to()/.cuda() (via `_apply`), and run
+    under no_grad only in training mode with λ > 0 — so eval forward is the same graph for any λ.
+    """
+
+    def __init__(
+        self,
+        encoder_depth: int = 152,
+        num_classes: int = NUM_CLASSES,
+        pretrained: str | None = None,
+        logits_bn_relu: bool = True,
+        contrast_source: str = "depth",
+        contrastive_weight: float = 1.0,
+        temperature: float = 0.5,
+        stage2_rgb_init: str = "imagenet",
+        teacher_checkpoint: str | None = None,
+        lovasz_classes: str | list[int] = "present",
+        lovasz_per_image: bool = False,
+        ignore_index: int = IGNORE_INDEX,
+    ) -> None:
+        if contrast_source not in ("depth", "rgb"):
+            raise LusegError(
+                f"luseg: contrast_source must be 'depth' (paper) or 'rgb' (reference code), got {contrast_source!r}"
+            )
+        if stage2_rgb_init not in ("imagenet", "stage1"):
+            raise LusegError(
+                f"luseg: stage2_rgb_init must be 'imagenet' or 'stage1', got {stage2_rgb_init!r}"
+            )
+        if contrastive_weight < 0 or temperature <= 0:
+            raise LusegError(
+                f"luseg: need contrastive_weight >= 0 and temperature > 0, got {contrastive_weight}, {temperature}"
+            )
+        super().__init__(
+            ("rgb", "depth"),
+            "rgb",
+            encoder_depth,
+            num_classes,
+            pretrained,
+            logits_bn_relu,
+            lovasz_classes,
+            lovasz_per_image,
+            ignore_index,
+        )
+        self.contrast_source = contrast_source
+        self.contrastive_weight = float(contrastive_weight)
+        self.temperature = float(temperature)
+        self.stage2_rgb_init = stage2_rgb_init
+        self.teacher_checkpoint = teacher_checkpoint
+        self._set_teacher(None)
+        needs_teacher = self.contrastive_weight > 0 or stage2_rgb_init == "stage1"
+        if teacher_checkpoint is not None and needs_teacher:
+            teacher = load_teacher(teacher_checkpoint, encoder_depth, num_classes)
+            if stage2_rgb_init == "stage1":
+                self._copy_rgb_encoder(teacher)
+            if self.contrastive_weight > 0:
+                self._set_teacher(teacher)
+
+    # --- the teacher, kept outside the module tree -------------------------------------------------
+    def _set_teacher(self, teacher: LusegRGB | None) -> None:
+        object.__setattr__(self, "_teacher", teacher)  # bypasses nn.Module registration on purpose
+
+    @property
+    def teacher(self) -> LusegRGB | None:
+        return self._teacher
+
+    def _copy_rgb_encoder(self, teacher: LusegRGB) -> None:
+        own = self.state_dict()
+        with torch.no_grad():
+            for key, value in teacher.state_dict().items():
+                if key.startswith("encoder_rgb_"):
+                    own[key].copy_(value)
+        self.pretrained_from["encoder_rgb"] = f"stage1:{self.teacher_checkpoint}"
+
+    def _apply(self, fn, recurse=True):  # .to(), .cuda(), .float(), channels_last … move the teacher too
+        super()._apply(fn, recurse)
+        if self._teacher is not None:
+            self._teacher._apply(fn, recurse)
+        return self
+
+    def train(self, mode: bool = True) -> Luseg:
+        super().train(mode)
+        if self._teacher is not None:
+            self._teacher.eval()  # BN running statistics of the teacher never change
+        return self
+
+    # --- forward and loss ---------------------------------------------------------------------------
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        # Building without a teacher is fine (parameter counts, inference); training needs it when
+        # CDFM is on (λ > 0) or the RGB encoder is to start from Stage I.
+        needs_teacher = self.contrastive_weight > 0 or self.stage2_rgb_init == "stage1"
+        if self.training and needs_teacher and self.teacher_checkpoint is None:
+            raise LusegError(TEACHER_MISSING)
+        rgb_taps = encode(self, "encoder_rgb", self.inputs(batch, "rgb"))
+        depth_taps = encode(self, "encoder_depth", self.inputs(batch, "depth"))
+        logits = self.decode(rgb_taps[4] + depth_taps[4], [rgb_taps, depth_taps])
+        out = {"logits": logits, "feat_rgb": rgb_taps[4].flatten(1), "feat_depth": depth_taps[4].flatten(1)}
+        if self.training and self.contrastive_weight > 0:
+            with torch.no_grad():
+                out["feat_teacher"] = self._teacher.encode_rgb(batch["rgb"])[4].flatten(1)
+        return out
+
+    def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        lov = self.lovasz(outputs["logits"], batch["label"])
+        if "feat_teacher" in outputs:
+            anchors = outputs["feat_depth" if self.contrast_source == "depth" else "feat_rgb"]
+            con = nt_xent(anchors.float(), outputs["feat_teacher"].float(), temperature=self.temperature)
+        else:  # eval mode or λ = 0: no CDFM term (validation logs the Lovász loss only, as the reference)
+            con = lov.new_zeros(())
+        return {"total": lov + self.contrastive_weight * con, "lovasz": lov, "contrastive": con}
+
+
+# Modules of the reference LuSeg_S that it builds but never calls (spec luseg.md §1.8).
+UNUSED_REFERENCE_MODULES = (*(f"deconv{i}_depth." for i in range(1, 6)), "fusion1.", "fusion2.", "fusion3.")
+
+
+def load_reference_checkpoint(model: Luseg, path: str | Path) -> list[str]:
+    """Load the released Stage II checkpoint (LunarSeg_final.pth, a LuSeg_S state_dict) into `model`.
+
+    Every used key must map one to one (strict); the keys of the reference's unused modules (depth
+    decoder, RGF fusion modules) are skipped and returned, so a caller can report them.
+    """
+    state = read_state_dict(path, "reference LuSeg checkpoint")
+    skipped = [k for k in state if k.startswith(UNUSED_REFERENCE_MODULES)]
+    used = {k: v for k, v in state.items() if not k.startswith(UNUSED_REFERENCE_MODULES)}
+    try:
+        model.load_state_dict(used, strict=True)
+    except RuntimeError as err:
+        detail = " ".join(str(err).split())[:300]
+        raise LusegError(f"{path}: does not match luseg (ResNet-{model.encoder_depth}) ({detail})") from None
+    return skipped
