@@ -1,0 +1,170 @@
+"""`luseg simulate`, `luseg data stats`, `luseg data preview`: layout, splits, determinism (issue 3)."""
+
+import csv
+import json
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from data_tools import plan as planning
+from data_tools.scenes import load_presets
+from luseg.cli import main
+
+# A small terrain and image keep every run to seconds; the rules exercised are those of the full size.
+TINY = """
+defaults:
+  terrain: {size: 384, coarse_size: 256}
+  trajectory: {frames_per_terrain: 3}
+"""
+SUBDIRS = ("image", "depth", "label", "meta")
+
+
+@pytest.fixture(scope="module")
+def tiny_config(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("cfg") / "tiny.yaml"
+    path.write_text(TINY)
+    return path
+
+
+def simulate(out: Path, cfg: Path, *extra: str) -> int:
+    args = ["simulate", "--out", str(out), "--frames", "12", "--size", "64x48", "--seed", "3"]
+    return main([*args, "--config", str(cfg), "--quiet", *extra])
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory, tiny_config) -> tuple[Path, Path]:
+    base = tmp_path_factory.mktemp("sim")
+    one, two = base / "w1", base / "w2"
+    assert simulate(one, tiny_config, "--workers", "1") == 0
+    assert simulate(two, tiny_config, "--workers", "2") == 0
+    return one, two
+
+
+def files(root: Path) -> list[str]:
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
+
+
+def test_byte_identical_whatever_the_worker_count(runs):
+    one, two = runs
+    assert files(one) == files(two)
+    for rel in files(one):
+        if rel.split("/")[0] in SUBDIRS or rel.endswith((".txt", ".csv")):
+            assert (one / rel).read_bytes() == (two / rel).read_bytes(), rel
+
+
+def test_layout_and_encodings(runs):
+    root = runs[0]
+    names = sorted(p.stem for p in (root / "image").glob("*.png"))
+    assert len(names) == 12
+    assert all(re.fullmatch(r"(HF|HR|LF|LR)_t\d{4}_f\d{4}", n) for n in names)
+    for n in names:
+        rgb = cv2.imread(str(root / "image" / f"{n}.png"), cv2.IMREAD_UNCHANGED)
+        depth = cv2.imread(str(root / "depth" / f"{n}.png"), cv2.IMREAD_UNCHANGED)
+        label = cv2.imread(str(root / "label" / f"{n}.png"), cv2.IMREAD_UNCHANGED)
+        assert rgb.shape == (48, 64, 3) and rgb.dtype == np.uint8
+        assert depth.shape == (48, 64) and depth.dtype == np.uint16
+        assert label.shape == (48, 64) and label.dtype == np.uint8
+        assert set(np.unique(label)) <= {0, 1, 2}
+        assert (depth[:20] == 0).mean() > 0.9  # sky above the horizon: no surface
+        assert (label[depth == 0] == 0).all()  # sky is background
+        assert (root / "meta" / f"{n}.json").is_file()
+    with (root / "scenes.csv").open() as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == ["name", "scene"] and sorted(r[0] for r in rows[1:]) == names
+    split_names = [
+        n for s in ("train", "validation", "test") for n in (root / f"{s}.txt").read_text().split()
+    ]
+    assert sorted(split_names) == names
+    per_scene = sorted(n for p in root.glob("*_*.txt") for n in p.read_text().split())
+    assert per_scene == names
+
+
+def test_splits_are_terrain_disjoint(runs):
+    root = runs[0]
+    terrain_split = {}
+    for s in ("train", "validation", "test"):
+        for n in (root / f"{s}.txt").read_text().split():
+            t = n.split("_f")[0]
+            assert terrain_split.setdefault(t, s) == s, f"terrain {t} in two splits"
+
+
+def test_passes_data_check(runs):
+    pytest.importorskip("luseg.data.cli")
+    assert main(["data", "check", str(runs[0]), "--layout", "lunarseg", "--quiet"]) == 0
+
+
+def test_refuses_a_non_empty_out(tmp_path, tiny_config, capsys):
+    out = tmp_path / "full"
+    out.mkdir()
+    (out / "keep.txt").write_text("user data")
+    assert simulate(out, tiny_config, "--workers", "1") == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "--overwrite" in err[0]
+    assert simulate(out, tiny_config, "--workers", "1", "--frames", "4", "--overwrite") == 0
+    assert (out / "keep.txt").read_text() == "user data"  # --overwrite replaces only the dataset's own files
+    assert len(list((out / "image").glob("*.png"))) == 4
+
+
+def test_random_split_and_bad_arguments(tmp_path, tiny_config, capsys):
+    out = tmp_path / "rand"
+    assert simulate(out, tiny_config, "--workers", "1", "--split", "random", "--scenes", "LF") == 0
+    counts = [len((out / f"{s}.txt").read_text().split()) for s in ("train", "validation", "test")]
+    assert counts == planning.apportion(12, [3085, 1028, 1030])
+    assert main(["simulate", "--out", str(tmp_path / "x"), "--scenes", "XX"]) == 2
+    assert main(["simulate", "--out", str(tmp_path / "y"), "--size", "big"]) == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 2
+
+
+def test_stats_and_preview(runs, tmp_path, capsys):
+    root = runs[0]
+    assert main(["data", "stats", str(root), "--out", str(tmp_path / "stats.png")]) == 0
+    out = capsys.readouterr().out
+    for fam in ("HF", "HR", "LF", "LR", "total"):
+        assert fam in out
+    assert "negative %" in out and cv2.imread(str(tmp_path / "stats.png")) is not None
+    assert main(["data", "preview", str(root), "--out", str(tmp_path / "sheet.png"), "--per-scene", "2"]) == 0
+    sheet = cv2.imread(str(tmp_path / "sheet.png"))
+    assert sheet is not None and sheet.shape[1] > 3 * 320
+
+
+def test_plan_reproduces_the_paper_proportions():
+    d = load_presets()["defaults"]
+    plans = planning.build_plan(5143, ["HF", "HR", "LF", "LR"], d["mix"], d["splits"], 48)
+    splits = planning.assign_splits(plans, d["splits"], 0)
+    assert {k: len(v) for k, v in splits.items()} == {"train": 3085, "validation": 1028, "test": 1030}
+    fam = {f: sum(len(p.names) for p in plans if p.family == f) for f in ("HF", "HR", "LF", "LR")}
+    assert fam == dict(zip(("HF", "HR", "LF", "LR"), planning.apportion(5143, [812, 1144, 1270, 1650])))
+    for f in fam:  # every family in every split
+        assert {p.split for p in plans if p.family == f} == {"train", "validation", "test"}
+    names = [n for p in plans for n in p.names]
+    assert len(set(names)) == 5143 and names == sorted(names)
+    assert max(len(p.names) for p in plans) <= 48
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
+def test_interrupted_run_leaves_no_torn_files(tmp_path, tiny_config, sig):
+    out = tmp_path / "cut"
+    cmd = [sys.executable, "-m", "luseg.cli", "simulate", "--out", str(out), "--frames", "60", "--size", "64x48",
+           "--config", str(tiny_config), "--workers", "1", "--quiet"]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list((out / "meta").glob("*.json"))) < 4 and proc.poll() is None:
+        time.sleep(0.02)
+    proc.send_signal(sig)
+    proc.wait(timeout=60)
+    assert proc.returncode == (130 if sig == signal.SIGINT else -signal.SIGKILL)
+    assert not (out / "train.txt").exists() and not (out / "scenes.csv").exists()  # index is written last
+    for sub in ("image", "depth", "label"):
+        for p in (out / sub).glob("*.png"):
+            assert cv2.imread(str(p), cv2.IMREAD_UNCHANGED) is not None, p  # whole files or none
+    for p in (out / "meta").glob("*.json"):
+        json.loads(p.read_text())
+    if sig == signal.SIGINT:
+        assert not [p for p in out.rglob("*") if ".tmp-" in p.name]  # temporaries cleaned up
