@@ -1,0 +1,215 @@
+"""`luseg bench` (luseg.bench, issue 7 items 1 and 3): rows, cost columns, JSON file, CLI errors, parity route."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from torch import nn
+from torch.utils.flop_counter import FlopCounterMode
+
+from luseg.bench import (
+    REQUIRED_KEYS,
+    BenchOptions,
+    PeakMemory,
+    calibrate_batchnorm,
+    parse_models,
+    parse_precisions,
+    random_batch,
+    run_bench,
+)
+from luseg.cli import main
+from luseg.config import resolve
+from luseg.ddp_check import write_toy_dataset
+from luseg.errors import LusegError
+from luseg.models import build_model
+from luseg.runs import Run, atomic_torch_save
+
+CPU = torch.device("cpu")
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+def test_cli_bench_rows_json_and_cost_columns(tmp_path, capsys):
+    out = tmp_path / "bench" / "rows.json"
+    args = [
+        "bench",
+        "--model",
+        "luseg,luseg[model.contrastive_weight=0.0]",
+        "--profile",
+        "smoke",
+        "--size",
+        "64x64",
+    ]
+    args += [
+        "--batch",
+        "2",
+        "--precision",
+        "fp32,fp32_cl,bf16,fast",
+        "--runs",
+        "3",
+        "--warmup",
+        "1",
+        "--threads",
+        "1",
+    ]
+    assert main([*args, "--json", str(out), "--note", "test run"]) == 0
+    printed = capsys.readouterr().out
+    assert "luseg fast: median" in printed and "speed-up" in printed and f"wrote 8 rows to {out}" in printed
+
+    rows = json.loads(out.read_text())
+    assert [r["precision"] for r in rows] == ["fp32", "fp32_cl", "bf16", "fast"] * 2
+    assert [f.name for f in out.parent.iterdir()] == ["rows.json"]  # atomic write: no temporary left over
+
+    cfg = resolve("luseg", "smoke")["model"]
+    model = build_model(cfg).eval()
+    params = sum(p.numel() for p in model.parameters())
+    counter = FlopCounterMode(display=False)
+    with torch.no_grad(), counter:
+        model(random_batch((64, 64), 2, CPU))
+    gmacs = counter.get_total_flops() / 2e9
+
+    for r in rows:
+        assert set(REQUIRED_KEYS) <= set(r)
+        assert r["size"] == [64, 64] and r["batch"] == 2 and r["device"] == "cpu"
+        assert 0 < r["min_ms"] <= r["median_ms"] <= r["p90_ms"] and len(r["latencies_ms"]) == 3
+        assert r["throughput_img_s"] == pytest.approx(2e3 / r["median_ms"])
+        assert r["params"] == params
+        assert r["gmacs"] > 0 and r["gmacs"] == pytest.approx(gmacs, rel=1e-9)
+        assert r["peak_mem_mb"] > 100  # a python process with torch and a model loaded
+        assert (
+            r["hardware"]["threads"] == 1
+            and r["hardware"]["cpu"]
+            and r["hardware"]["torch"] == torch.__version__
+        )
+        assert r["weights"].startswith("random") and r["date"] and r["note"] == "test run"
+        assert r["channels_last"] == (r["precision"] == "fp32_cl") or r["precision"] == "fast"
+    fast = [r for r in rows if r["precision"] == "fast"]
+    assert all(r["fast"]["folded"] == 74 and r["fast"]["norms_left"] == 0 for r in fast)
+    assert rows[0]["speedup_vs_fp32"] == 1.0 and fast[0]["speedup_vs_fp32"] > 0
+    # Stage II with and without CDFM: the same inference graph, recorded in every row.
+    assert len({r["graph_sha"] for r in rows}) == 1
+    assert rows[4]["model"] == "luseg[model.contrastive_weight=0.0]"
+    assert (
+        rows[4]["model_config"]["contrastive_weight"] == 0.0
+        and rows[0]["model_config"]["contrastive_weight"] == 1.0
+    )
+
+
+def test_an_interrupted_bench_keeps_the_finished_rows(tmp_path):
+    out = tmp_path / "rows.json"
+    opts = BenchOptions(size=(64, 64), precisions=("fp32",), runs=1, warmup=0, profile="smoke")
+    models = parse_models("luseg_rgb,no_such_model")
+    with pytest.raises(LusegError, match="no_such_model"):
+        run_bench(models, opts, out, progress=lambda s: None)
+    rows = json.loads(out.read_text())
+    assert [r["model"] for r in rows] == ["luseg_rgb"]
+
+
+@pytest.mark.parametrize(
+    "size, message",
+    [
+        ("100x640", "--size 100x640: height and width must be positive multiples of 32"),
+        ("480", "--size '480': expected HxW"),
+        ("0x64", "--size 0x64: height and width must be positive multiples of 32"),
+    ],
+)
+def test_bad_size_is_a_one_line_error(size, message, capsys):
+    assert main(["bench", "--model", "luseg", "--profile", "smoke", "--size", size]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {message}") and err.count("\n") == 1
+
+
+def test_other_argument_errors(capsys):
+    for args, message in [
+        (["--precision", "fp33"], "--precision 'fp33': expected one of fp32"),
+        (["--precision", "tf32"], "--precision tf32: needs --device cuda"),
+        (["--runs", "0"], "--runs 0: must be >= 1"),
+        (["--model", "luseg[a=1"], "unbalanced brackets"),
+    ]:
+        assert main(["bench", "--model", "luseg", "--profile", "smoke", *args]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1
+    assert main(["bench"]) == 2 and "give --model" in capsys.readouterr().err
+    if not torch.cuda.is_available():
+        assert main(["bench", "--model", "luseg", "--device", "cuda"]) == 2
+        assert "no CUDA device is available" in capsys.readouterr().err
+
+
+def test_parse_models_and_precisions():
+    assert parse_models("luseg, inconseg[model.encoder_depth=18;model.num_classes=3],clft") == [
+        ("luseg", "luseg", []),
+        (
+            "inconseg[model.encoder_depth=18;model.num_classes=3]",
+            "inconseg",
+            ["model.encoder_depth=18", "model.num_classes=3"],
+        ),
+        ("clft", "clft", []),
+    ]
+    assert parse_precisions("fp32, fast,fast_compile", CPU) == ["fp32", "fast", "fast_compile"]
+    with pytest.raises(LusegError, match="cuda_graphs: needs --device cuda"):
+        parse_precisions("cuda_graphs", CPU)
+
+
+def test_peak_memory_sees_a_large_allocation():
+    with PeakMemory(CPU) as small:
+        torch.ones(1000)
+    with PeakMemory(CPU) as big:
+        x = torch.ones(64, 2**20)  # 256 MB, touched
+        del x
+    assert "RSS" in big.kind
+    if big.kind.endswith("(VmHWM)"):  # reset per row: the big block shows, then is gone again
+        assert big.peak_mb - small.peak_mb > 200
+        with PeakMemory(CPU) as after:
+            pass
+        assert big.peak_mb - after.peak_mb > 200
+
+
+def test_calibrate_batchnorm_averages_the_batch_statistics():
+    torch.manual_seed(0)
+    net = nn.Sequential(nn.Conv2d(3, 4, 1), nn.BatchNorm2d(4))
+    batches = [random_batch((8, 8), 2, CPU, seed=s) for s in (1, 2)]
+
+    class Wrap(nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.net = net
+
+        def forward(self, b):
+            return {"logits": self.net(b["rgb"])}
+
+    calibrate_batchnorm(Wrap(), batches)
+    with torch.no_grad():
+        means = [net[0](b["rgb"]).mean((0, 2, 3)) for b in batches]
+    assert not net[1].training and net[1].momentum == 0.1
+    assert torch.allclose(net[1].running_mean, (means[0] + means[1]) / 2, atol=1e-6)
+
+
+def test_parity_route_on_a_run_folder(tmp_path, capsys):
+    data = write_toy_dataset(tmp_path / "toy", n_train=2, n_val=2, n_test=3, size=(64, 64))
+    cfg = resolve(
+        "luseg_rgb", "smoke", overrides={"data.root": str(data), "data.size": [64, 64], "data.limit": None}
+    )
+    torch.manual_seed(3)
+    model = build_model(cfg["model"])
+    calibrate_batchnorm(model, [random_batch((64, 64), 2, CPU, seed=s) for s in (1, 2)])
+    run = Run(tmp_path / "run")
+    run.write_config(cfg)
+    atomic_torch_save({"model": model.state_dict(), "epoch": 1}, run.best)
+    out = tmp_path / "parity.json"
+    assert main(["bench", "--parity", str(run.path), "--threads", "1", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert printed.startswith(f"parity {run.path} (test, 3 images): same class")
+    res = json.loads(out.read_text())
+    assert res["images"] == 3 and res["pixels"] == 3 * 64 * 64
+    assert 0.9 <= res["same_class"] <= 1.0  # bf16 (or fp32 on CPUs without bf16) vs fp32 on a random model
+    assert 0.0 <= res["miou_reference"] <= 1.0 and 0.0 <= res["miou_fast"] <= 1.0
+    assert res["miou_delta"] == pytest.approx(100 * (res["miou_fast"] - res["miou_reference"]))
+    assert res["fast"]["folded"] > 0 and res["targets"] == {"same_class": 0.995, "miou_delta_points": 0.2}
+    assert sum(map(sum, res["confusion_reference"])) == sum(map(sum, res["confusion_fast"])) > 0
