@@ -33,7 +33,7 @@ from luseg.metrics import SplitCounts, absent_classes
 from luseg.models.registry import build_model
 from luseg.runs import Run, load_checkpoint, model_label, run_id, write_json
 
-PRECISIONS = ("fp32", "bf16", "fp16")
+PRECISIONS = ("fp32", "bf16", "fp16", "fast", "fast_compile")
 SCHEMA = "luseg.eval/1"
 
 
@@ -66,11 +66,16 @@ def prepare_for_inference(
 ) -> Callable[[Mapping[str, Any]], torch.Tensor]:
     """A function batch -> float32 logits [B, C, H, W] running `model` in eval mode under no_grad.
 
-    Implemented: `fp32` (eager), `bf16` (autocast), `fp16` (CUDA autocast). This is the hook for a
-    later fast path (compiled / fused): it only has to return another function with this contract.
+    `fp32` (eager), `bf16` (autocast), `fp16` (CUDA autocast), and `fast` / `fast_compile`: the fast
+    inference path of `luseg.fast` (BN folded, bf16 weights where the CPU has native bf16, the faster
+    memory format; `fast_compile` adds torch.compile).
     """
     if precision not in (*PRECISIONS, "amp"):
         raise LusegError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
+    if precision.startswith("fast"):
+        from luseg.fast import fast_inference
+
+        return torch.no_grad()(fast_inference(model, compile=precision == "fast_compile"))
     model.eval()
     if channels_last:
         model.to(memory_format=torch.channels_last)
@@ -185,7 +190,8 @@ def evaluate_run(
     dist: Dist | None = None,
     batch_size: int | None = None,
 ) -> dict[str, Any]:
-    """Evaluate a run's checkpoint on `split`; rank 0 writes eval/<split>.json + counts. Returns the record."""
+    """Evaluate a run's checkpoint on `split`; rank 0 writes eval/<split>.json + counts (for a precision
+    other than fp32: eval/<split>_<precision>.json). Returns the record."""
     from luseg.distributed import pick_device
 
     dist = dist or Dist(device=pick_device(device))
@@ -216,9 +222,11 @@ def evaluate_run(
         "device": str(dist.device),
         "world_size": dist.world,
     }
+    # The tables read the fp32 eager counts; other precisions sit beside them (eval/test_fast.json).
+    name = split if precision == "fp32" else f"{split}_{precision}"
     if dist.main:
-        return write_eval(run, split, counts, meta)
-    return summarise(counts, {"split": split, **meta})
+        return write_eval(run, name, counts, meta)
+    return summarise(counts, {"split": name, **meta})
 
 
 def _percent(value: float | None) -> str:

@@ -21,7 +21,7 @@ from luseg.ddp_check import write_toy_dataset
 from luseg.errors import LusegError
 from luseg.evaluate import evaluate_run, load_run_model, prepare_for_inference
 from luseg.metrics import SplitCounts
-from luseg.runs import Run
+from luseg.runs import Run, read_json
 from luseg.train import train
 
 
@@ -129,8 +129,8 @@ def test_predict_overlay_at_the_input_size(trained, tmp_path, capsys):
 def test_unknown_precision_and_missing_checkpoint(trained, tmp_path):
     run, _ = trained
     model, _, _ = load_run_model(run, "best")
-    with pytest.raises(LusegError, match="precision 'fast'"):
-        prepare_for_inference(model, "fast")
+    with pytest.raises(LusegError, match="precision 'int8'"):
+        prepare_for_inference(model, "int8")
     bf16 = prepare_for_inference(model, "bf16")
     item = build_dataset(run.read_config()["data"], "test", train=False)[0]
     logits = bf16({k: (v[None] if isinstance(v, torch.Tensor) else [v]) for k, v in item.items()})
@@ -139,3 +139,14 @@ def test_unknown_precision_and_missing_checkpoint(trained, tmp_path):
     empty.write_config(run.read_config())
     with pytest.raises(LusegError, match="no best checkpoint"):
         load_run_model(empty, "best")
+
+
+def test_fast_precision_writes_beside_the_fp32_counts(trained):
+    run, _ = trained
+    fp32 = evaluate_run(run.path, "test", precision="fp32")
+    fast = evaluate_run(run.path, "test", precision="fast")
+    assert run.eval_json("test_fast").is_file() and run.eval_counts("test_fast").is_file()
+    assert fast["precision"] == "fast" and fp32["precision"] == "fp32"
+    # The fp32 record the tables read is untouched by the fast evaluation.
+    assert read_json(run.eval_json("test"))["precision"] == "fp32"
+    assert fast["n_images"] == fp32["n_images"]
