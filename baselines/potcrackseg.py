@@ -100,7 +100,9 @@ class MLPHead(nn.Module):
             b, _, h, w = f.shape
             e = lin(f.flatten(2).transpose(1, 2)).transpose(1, 2).reshape(b, -1, h, w)
             if e.shape[-2:] != size:
-                e = F.interpolate(e, size=size, mode="bilinear", align_corners=False)
+                # NCHW first: the token reshape yields a channels_last view, and CPU bilinear upsampling
+                # of channels_last is ~5x slower (and hands NCHW to the concat anyway).
+                e = F.interpolate(e.contiguous(), size=size, mode="bilinear", align_corners=False)
             out.append(e)
         return out
 

@@ -10,9 +10,9 @@
 name: ablation
 table: ablation
 dataset: lunarseg_sim
-seeds:
+seeds:                      # cpu: one seed keeps the default job in budget (the main table has three)
   smoke: [0]
-  cpu: [0, 1, 2]
+  cpu: [0]
   paper: [0]
 recipes: [reference]
 runs:
