@@ -78,5 +78,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def module_main(command: str, argv: Sequence[str] | None = None) -> int:
+    """`python -m luseg.<module> ARGS` runs `luseg <command> ARGS` (torchrun needs a module entry point)."""
+    return main([*command.split(), *(sys.argv[1:] if argv is None else argv)])
+
+
 if __name__ == "__main__":
     sys.exit(main())

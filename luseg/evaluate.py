@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -289,16 +289,11 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: a GPU if there is one)")
 
 
-def main(argv: list[str] | None = None) -> int:
-    """`python -m luseg.evaluate RUN …` (for torchrun): the same arguments as `luseg evaluate`."""
-    parser = argparse.ArgumentParser(prog="python -m luseg.evaluate", description="evaluate a run")
-    _add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return _cmd_evaluate(args)
-    except LusegError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+def main(argv: Sequence[str] | None = None) -> int:
+    """`python -m luseg.evaluate RUN …` (for torchrun) = `luseg evaluate …`."""
+    from luseg.cli import module_main
+
+    return module_main("evaluate", argv)
 
 
 if __name__ == "__main__":

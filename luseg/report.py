@@ -1080,15 +1080,10 @@ def register(commands) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """`python -m luseg.report …`: the same arguments as `luseg report`."""
-    parser = argparse.ArgumentParser(prog="python -m luseg.report", description="rebuild the tables")
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return _cmd_report(args)
-    except LusegError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    """`python -m luseg.report …` = `luseg report …`."""
+    from luseg.cli import module_main
+
+    return module_main("report", argv)
 
 
 if __name__ == "__main__":

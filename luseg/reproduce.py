@@ -96,6 +96,6 @@ def register(commands) -> None:
 
 
 if __name__ == "__main__":
-    from luseg.cli import main
+    from luseg.cli import module_main
 
-    sys.exit(main(["reproduce", *sys.argv[1:]]))
+    sys.exit(module_main("reproduce"))

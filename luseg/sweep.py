@@ -864,18 +864,10 @@ def register(commands) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """`python -m luseg.sweep …`: the same arguments as `luseg sweep`."""
-    parser = argparse.ArgumentParser(prog="python -m luseg.sweep", description="run sweeps")
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return run_sweep(args)
-    except LusegError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    """`python -m luseg.sweep …` = `luseg sweep …`."""
+    from luseg.cli import module_main
+
+    return module_main("sweep", argv)
 
 
 if __name__ == "__main__":

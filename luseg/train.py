@@ -619,15 +619,10 @@ def register(commands) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """`python -m luseg.train …` (the torchrun entry point): the same arguments as `luseg train`."""
-    parser = argparse.ArgumentParser(prog="python -m luseg.train", description="train a model")
-    add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return _cmd_train(args)
-    except LusegError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    """`python -m luseg.train …` (the torchrun entry point) = `luseg train …`."""
+    from luseg.cli import module_main
+
+    return module_main("train", argv)
 
 
 if __name__ == "__main__":
