@@ -5,26 +5,15 @@ from __future__ import annotations
 import pytest
 import torch
 import torch.nn.functional as F
-from test_potcrackseg import overfit_miou, simulator_frames  # the same simulator frames and loop
+from conftest import param_count as _count
+from conftest import simulator_frames
+from test_potcrackseg import overfit_miou  # the same training loop
 
 from baselines.clft import CLFT, ResidualConvUnit, depth_to_xyz, scale_intrinsics
 from luseg.errors import LusegError
 from luseg.models.registry import build_model
 
 SMALL = {"name": "clft", "variant": "tiny", "vit_depth": 4, "resample_dim": 32}
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One intra-op thread: on a busy 2-core machine two threads spin-wait and run several times slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-def _count(module: torch.nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
 
 
 def _batch(b: int, h: int, w: int, seed: int = 0) -> dict:

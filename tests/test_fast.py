@@ -24,15 +24,6 @@ CPU = torch.device("cpu")
 MODELS = ("luseg", "luseg_rgb", "luseg_depth", "inconseg", "potcrackseg", "clft")
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Tiny networks on a busy 2-core machine run faster (and steadier) on one thread."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def smoke_model(name: str, **overrides) -> nn.Module:
     """`name` at its smoke profile (small backbone), random weights, BatchNorm statistics from random input."""
     torch.manual_seed(0)

@@ -12,16 +12,6 @@ from baselines.inconseg import OUTPUT_NAMES, downsample_labels, residual_target
 from luseg.models import build_model
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One intra-op thread: on a shared 2-core machine, 2 OpenMP threads competing with other processes
-    run training steps several times slower than one."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def params(module: torch.nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
 

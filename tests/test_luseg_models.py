@@ -49,16 +49,6 @@ def batch(b: int = 2, h: int = 64, w: int = 64, seed: int = 0) -> dict[str, torc
     }
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One intra-op thread: on a shared 2-core machine, 2 OpenMP threads competing with other processes
-    run training steps several times slower than one."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
 def teacher18(tmp_path_factory) -> str:
     """A Stage I (luseg_rgb, ResNet-18) checkpoint file, as the trainer writes for Stage II."""

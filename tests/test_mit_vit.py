@@ -6,23 +6,11 @@ import math
 
 import pytest
 import torch
+from conftest import param_count as _count
 
 from luseg.errors import LusegError
 from luseg.nn.mit import MIT_VARIANTS, build_mit, linear_drop_path_rates
 from luseg.nn.vit import build_vit, default_hooks, resample_pos_embed
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One intra-op thread: on a busy 2-core machine two threads spin-wait and run several times slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-def _count(module: torch.nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
 
 
 def _meta(builder, *args, **kwargs):

@@ -2,59 +2,19 @@
 
 from __future__ import annotations
 
-import atexit
 import math
-import shutil
-import tempfile
 from pathlib import Path
 
 import pytest
 import torch
+from conftest import param_count as _count
+from conftest import simulator_frames
 from torch.utils.flop_counter import FlopCounterMode
 
 from baselines.potcrackseg import OUTPUT_KEYS, PotCrackSeg, complement_target, potcrackseg_drop_path_rates
-from data_tools.simulate import simulate
 from luseg.data import LunarSeg, collate
 from luseg.metrics import ConfusionMatrix
 from luseg.models.registry import build_model
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """One intra-op thread: on a busy 2-core machine two threads spin-wait and run several times slower."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
-def _count(module: torch.nn.Module) -> int:
-    return sum(p.numel() for p in module.parameters())
-
-
-_FRAMES: dict[tuple[int, int, int], Path] = {}
-
-
-def simulator_frames(n: int = 12, size: tuple[int, int] = (64, 96)) -> Path:
-    """`n` frames (H, W = `size`) from the project's lunar simulator, generated once per test session into a
-    temporary folder (removed at exit), with an `all` split listing every frame. Shared with test_clft."""
-    key = (n, *size)
-    if key not in _FRAMES:
-        base = Path(tempfile.mkdtemp(prefix="luseg-baseline-frames-"))
-        atexit.register(shutil.rmtree, base, ignore_errors=True)
-        root = base / "sim"
-        # One rough-terrain family (LR: craters and rocks in every frame), one trajectory.
-        simulate(root, frames=n, size=(size[1], size[0]), scene_list="LR", frames_per_terrain=n, seed=0,
-                 workers=1, progress=False)  # fmt: skip
-        names = [
-            x
-            for split in ("train", "validation", "test")
-            for x in (root / f"{split}.txt").read_text().split()
-        ]
-        assert len(names) == n
-        (root / "all.txt").write_text("\n".join(names) + "\n")
-        _FRAMES[key] = root
-    return _FRAMES[key]
 
 
 def overfit_miou(model: torch.nn.Module, root: Path, steps: int, lr: float) -> tuple[float, float]:

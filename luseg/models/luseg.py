@@ -338,12 +338,16 @@ class Luseg(_ConcatSkipNet):
             raise LusegError(TEACHER_MISSING)
         rgb_taps = encode(self, "encoder_rgb", self.inputs(batch, "rgb"))
         depth_taps = encode(self, "encoder_depth", self.inputs(batch, "depth"))
-        logits = self.decode(rgb_taps[4] + depth_taps[4], [rgb_taps, depth_taps])
+        logits = self.decode(self.fuse_bottleneck(rgb_taps[4], depth_taps[4]), [rgb_taps, depth_taps])
         out = {"logits": logits, "feat_rgb": rgb_taps[4].flatten(1), "feat_depth": depth_taps[4].flatten(1)}
         if self.training and self.contrastive_weight > 0:
             with torch.no_grad():
                 out["feat_teacher"] = self._teacher.encode_rgb(batch["rgb"])[4].flatten(1)
         return out
+
+    def fuse_bottleneck(self, rgb: Tensor, depth: Tensor) -> Tensor:
+        """The bottleneck fusion: element-wise sum of the two layer4 maps (spec §1.6). Variants override it."""
+        return rgb + depth
 
     def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
         lov = self.lovasz(outputs["logits"], batch["label"])

@@ -1,0 +1,56 @@
+"""Every registered model (timm style): built from its YAML at the smoke profile, one forward and backward
+on a real 2-frame simulator batch, logits at input size, a finite `total`, and a recorded parameter count
+so an accidental architecture change shows up here."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from conftest import param_count, simulator_frames
+
+from luseg.config import EXPERIMENTS, resolve
+from luseg.data import LunarSeg, collate
+from luseg.models import build_model, list_models
+
+# Trainable parameters of the inference network at the smoke profile (teacher excluded).
+SMOKE_PARAMS = {
+    "clft": 2_955_363,
+    "inconseg": 30_407_442,
+    "luseg": 29_185_558,
+    "luseg_depth": 17_013_590,
+    "luseg_gated": 29_710_358,
+    "luseg_rgb": 17_019_862,
+    "potcrackseg": 876_271,
+}
+
+
+def test_every_registered_model_has_a_yaml_and_a_recorded_count():
+    assert set(list_models()) == set(SMOKE_PARAMS)
+    for name in list_models():
+        assert (EXPERIMENTS / "models" / f"{name}.yaml").is_file()
+
+
+def smoke_model(name: str, tmp_path) -> torch.nn.Module:
+    model_cfg = resolve(name, "smoke")["model"]
+    if "teacher_checkpoint" in model_cfg:  # Stage II: a (random) Stage I teacher file, as the trainer passes
+        teacher = build_model({**resolve("luseg_rgb", "smoke")["model"]})
+        path = tmp_path / "teacher.pt"
+        torch.save(teacher.state_dict(), path)
+        model_cfg["teacher_checkpoint"] = str(path)
+    torch.manual_seed(0)
+    return build_model(model_cfg)
+
+
+@pytest.mark.parametrize("name", sorted(SMOKE_PARAMS))
+def test_forward_backward_on_simulator_frames(name, tmp_path):
+    data = LunarSeg(simulator_frames(4, (64, 96)), "all")
+    batch = collate([data[0], data[1]])
+    model = smoke_model(name, tmp_path).train()
+    outputs = model(batch)
+    assert outputs["logits"].shape == (2, 3, 64, 96)
+    losses = model.loss(outputs, batch)
+    assert torch.isfinite(losses["total"]) and len(losses) >= 2
+    losses["total"].backward()
+    grads = [p.grad for p in model.parameters() if p.requires_grad]
+    assert any(g is not None and g.abs().sum() > 0 for g in grads)
+    assert param_count(model) == SMOKE_PARAMS[name]
