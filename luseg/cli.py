@@ -24,6 +24,7 @@ PROVIDERS = (
     "luseg.sweep",
     "luseg.report",
     "luseg.bench",
+    "luseg.bench_train",
     "luseg.viz",
     "luseg.reproduce",
 )
@@ -53,7 +54,9 @@ class Commands:
 
 
 def build_parser(providers: Sequence[str] = PROVIDERS) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="luseg", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="luseg", description="LuSeg lunar RGB-D obstacle segmentation: simulate, train, compare, view."
+    )
     commands = Commands(parser)
     for name in providers:
         module = import_optional(name)
