@@ -9,9 +9,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
-from luseg.config import merge
+from luseg.config import load_yaml, merge
 from luseg.errors import LusegError
 
 PRESETS = Path(__file__).with_name("scenes.yaml")
@@ -29,27 +28,13 @@ SECTIONS = (
 )
 
 
-def _read(path: Path) -> dict[str, Any]:
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise LusegError(f"{path}: scene config not found") from None
-    except yaml.YAMLError as err:
-        raise LusegError(f"{path}: invalid YAML ({str(err).splitlines()[0]})") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise LusegError(f"{path}: expected a mapping at the top level")
-    return data
-
-
 def load_presets(config: str | Path | None = None) -> dict[str, Any]:
     """The shipped presets, with the user's YAML (if any) deep-merged over them, validated."""
-    presets = _read(PRESETS)
+    presets = load_yaml(PRESETS)
     source = PRESETS
     if config is not None:
         source = Path(config)
-        presets = merge(presets, _read(source))
+        presets = merge(presets, load_yaml(source))
     _validate(presets, source)
     return presets
 
