@@ -267,7 +267,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         distributed.teardown(dist)
     if dist.main:
         print(format_record(record))
-        print(f"wrote {Run(args.run).eval_json(args.split)}")
+        print(f"wrote {Run(args.run).eval_json(record['split'])}")
     return 0
 
 
