@@ -11,6 +11,7 @@ from conftest import param_count, simulator_frames
 from luseg.config import EXPERIMENTS, resolve
 from luseg.data import LunarSeg, collate
 from luseg.models import build_model, list_models
+from luseg.models.registry import MODEL_PACKAGES, model_module
 
 # Trainable parameters of the inference network at the smoke profile (teacher excluded).
 SMOKE_PARAMS = {
@@ -24,9 +25,14 @@ SMOKE_PARAMS = {
 }
 
 
+def project_models() -> list[str]:
+    """Registered by the project's packages (tests register tiny models of their own)."""
+    return [n for n in list_models() if model_module(n).startswith(MODEL_PACKAGES)]
+
+
 def test_every_registered_model_has_a_yaml_and_a_recorded_count():
-    assert set(list_models()) == set(SMOKE_PARAMS)
-    for name in list_models():
+    assert set(project_models()) == set(SMOKE_PARAMS)
+    for name in project_models():
         assert (EXPERIMENTS / "models" / f"{name}.yaml").is_file()
 
 

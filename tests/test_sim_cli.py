@@ -151,7 +151,8 @@ def test_plan_reproduces_the_paper_proportions():
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_interrupted_run_leaves_no_torn_files(tmp_path, tiny_config, sig):
     out = tmp_path / "cut"
-    cmd = [sys.executable, "-m", "luseg.cli", "simulate", "--out", str(out), "--frames", "60", "--size", "64x48",
+    # Enough frames that the run is still going when the signal comes, even on a fast, quiet machine.
+    cmd = [sys.executable, "-m", "luseg.cli", "simulate", "--out", str(out), "--frames", "2000", "--size", "64x48",
            "--config", str(tiny_config), "--workers", "1", "--quiet"]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120

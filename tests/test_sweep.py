@@ -145,21 +145,23 @@ def sweep(paths, experiments, runs, bench=None, **kw) -> tuple[int, str]:
 def test_plan_expands_seeds_models_variants_and_orders_teachers_first():
     plan = build_plan([SWEEPS / "main.yaml", SWEEPS / "ablation.yaml"], "cpu")
     items = plan.items
-    # main: 3 seeds x (4 methods + 1 Stage I teacher); ablation adds depth-only, λ=0, rgb-source per seed.
-    assert len(items) == 3 * 5 + 3 * 3
+    # main: 3 seeds x (4 methods + 1 Stage I teacher); the cpu ablation (seed 0 only) adds depth-only, λ=0
+    # and rgb-source.
+    assert len(items) == 3 * 5 + 1 * 3
     seen = set()
     for item in items:
         assert all(dep in seen for dep in item.deps), f"{item.name} planned before its teacher"
         seen.add(item.run_id)
     lusegs = [i for i in items if i.run_id.startswith("luseg-")]
-    assert len(lusegs) == 3 * 3 and all(len(i.deps) == 1 for i in lusegs)
-    # One teacher per seed, shared by the seed's LuSeg, λ = 0 and contrast-source runs; it *is* "RGB only".
+    assert len(lusegs) == 3 + 2 and all(len(i.deps) == 1 for i in lusegs)
+    # One teacher per seed, shared by the seed's LuSeg, λ = 0 and contrast-source runs; at seed 0 it *is*
+    # the ablation's "RGB only" row.
     teachers = [i for i in items if i.users]
-    assert len(teachers) == 3 and all(len(t.users) == 3 for t in teachers)
-    assert all(any(r.endswith(": RGB only") for r in t.rows) for t in teachers)
+    assert len(teachers) == 3 and sorted(len(t.users) for t in teachers) == [1, 1, 3]
+    assert [any(r.endswith(": RGB only") for r in t.rows) for t in teachers] == [True, False, False]
     # The ablation's LuSeg row is the main LuSeg run: one item, linked into ablation/.
     shared = [i for i in items if len(i.rows) == 2 and i.run_id.startswith("luseg-")]
-    assert len(shared) == 3 and all(i.folder == "main" and i.links == ["ablation"] for i in shared)
+    assert len(shared) == 1 and all(i.folder == "main" and i.links == ["ablation"] for i in shared)
     # Variants change the config and so the id; ids are stable and follow luseg.runs.run_id.
     manifest = {r["label"]: r for r in plan.manifests["ablation"]["rows"] if r["seed"] == 0}
     assert len({r["run_id"] for r in manifest.values()}) == 5

@@ -54,6 +54,14 @@ def list_models() -> list[str]:
     return sorted(_REGISTRY)
 
 
+def model_module(name: str) -> str:
+    """The module that registered `name` (tells the project's models from ones a test or user adds)."""
+    _load_modules()
+    if name not in _REGISTRY:
+        raise LusegError(f"unknown model {name!r}")
+    return _REGISTRY[name].__module__
+
+
 def build_model(cfg: Mapping[str, Any]) -> nn.Module:
     """Build the registered model `cfg["name"]` with the remaining entries as keyword arguments."""
     _load_modules()
