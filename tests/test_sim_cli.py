@@ -154,7 +154,10 @@ def test_interrupted_run_leaves_no_torn_files(tmp_path, tiny_config, sig):
     # Enough frames that the run is still going when the signal comes, even on a fast, quiet machine.
     cmd = [sys.executable, "-m", "luseg.cli", "simulate", "--out", str(out), "--frames", "2000", "--size", "64x48",
            "--config", str(tiny_config), "--workers", "1", "--quiet"]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    # A job started in the background inherits an ignored SIGINT (and Python then keeps it ignored):
+    # restore the default so the simulator sees Ctrl-C whatever launched the test run.
+    reset = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, preexec_fn=reset)
     deadline = time.time() + 120
     while time.time() < deadline and len(list((out / "meta").glob("*.json"))) < 4 and proc.poll() is None:
         time.sleep(0.02)
