@@ -128,9 +128,10 @@ class _ConcatSkipNet(nn.Module):
         )
 
 
-@register_model("luseg_rgb")
-class LusegRGB(_ConcatSkipNet):
-    """Stage I (reference LuSeg_RGB, spec luseg.md §1.5): RGB only, Lovász-Softmax loss (§3)."""
+class _SingleModalityNet(_ConcatSkipNet):
+    """One encoder (`modality`) + the concatenated-skip decoder; Lovász-Softmax loss (§1.5, §3)."""
+
+    modality = "rgb"
 
     def __init__(
         self,
@@ -142,63 +143,36 @@ class LusegRGB(_ConcatSkipNet):
         lovasz_per_image: bool = False,
         ignore_index: int = IGNORE_INDEX,
     ) -> None:
+        m = self.modality
         super().__init__(
-            ("rgb",),
-            "rgb",
-            encoder_depth,
-            num_classes,
-            pretrained,
-            logits_bn_relu,
-            lovasz_classes,
-            lovasz_per_image,
+            (m,), m, encoder_depth, num_classes, pretrained, logits_bn_relu, lovasz_classes, lovasz_per_image,
             ignore_index,
-        )
+        )  # fmt: skip
+
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        taps = encode(self, f"encoder_{self.modality}", self.inputs(batch, self.modality))
+        return {"logits": self.decode(taps[4], [taps]), f"feat_{self.modality}": taps[4].flatten(1)}
+
+    def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        lov = self.lovasz(outputs["logits"], batch["label"])
+        return {"total": lov, "lovasz": lov}
+
+
+@register_model("luseg_rgb")
+class LusegRGB(_SingleModalityNet):
+    """Stage I (reference LuSeg_RGB, spec luseg.md §1.5): RGB only, Lovász-Softmax loss (§3)."""
+
+    modality = "rgb"
 
     def encode_rgb(self, rgb: Tensor) -> list[Tensor]:
         return encode(self, "encoder_rgb", rgb)
 
-    def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
-        taps = self.encode_rgb(self.inputs(batch, "rgb"))
-        return {"logits": self.decode(taps[4], [taps]), "feat_rgb": taps[4].flatten(1)}
-
-    def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
-        lov = self.lovasz(outputs["logits"], batch["label"])
-        return {"total": lov, "lovasz": lov}
-
 
 @register_model("luseg_depth")
-class LusegDepth(_ConcatSkipNet):
+class LusegDepth(_SingleModalityNet):
     """Depth-only ablation network: the Stage I structure on a 1-channel depth encoder; Lovász loss."""
 
-    def __init__(
-        self,
-        encoder_depth: int = 152,
-        num_classes: int = NUM_CLASSES,
-        pretrained: str | None = None,
-        logits_bn_relu: bool = True,
-        lovasz_classes: str | list[int] = "present",
-        lovasz_per_image: bool = False,
-        ignore_index: int = IGNORE_INDEX,
-    ) -> None:
-        super().__init__(
-            ("depth",),
-            "depth",
-            encoder_depth,
-            num_classes,
-            pretrained,
-            logits_bn_relu,
-            lovasz_classes,
-            lovasz_per_image,
-            ignore_index,
-        )
-
-    def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
-        taps = encode(self, "encoder_depth", self.inputs(batch, "depth"))
-        return {"logits": self.decode(taps[4], [taps]), "feat_depth": taps[4].flatten(1)}
-
-    def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
-        lov = self.lovasz(outputs["logits"], batch["label"])
-        return {"total": lov, "lovasz": lov}
+    modality = "depth"
 
 
 def read_state_dict(path: str | Path, what: str) -> dict[str, Tensor]:
