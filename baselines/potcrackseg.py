@@ -161,6 +161,11 @@ class DecoderHead(nn.Module):
                 nn.init.ones_(m.weight)
                 nn.init.zeros_(m.bias)
 
+    def inference_form(self) -> FusedDecoderHead:
+        """The same function of the features, computed at the stages' own resolutions (`FusedDecoderHead`);
+        called by `luseg.fast.make_fast`, which checks the equality in float64."""
+        return FusedDecoderHead(self)
+
     def forward(self, feats_rgb: Sequence[Tensor], feats_depth: Sequence[Tensor]) -> dict[str, Tensor]:
         e_rgb, e_depth = self.head_rgb.embed(feats_rgb), self.head_depth.embed(feats_depth)
         p_rgb, p_depth = self.head_rgb.predict(e_rgb), self.head_depth.predict(e_depth)
@@ -175,6 +180,120 @@ class DecoderHead(nn.Module):
             "comp_depth": comp_depth,
             "fus_depth": fus_depth,
             "trunk": trunk,
+        }
+
+
+def _conv_affine(block: nn.Sequential) -> tuple[Tensor, Tensor]:
+    """(W [out, in], b [out]) of the 1×1 conv + BatchNorm (eval statistics) or Identity at the front of `block`."""
+    conv, norm = block[0], block[1]
+    w = conv.weight.detach().flatten(1)
+    b = conv.bias.detach() if conv.bias is not None else w.new_zeros(w.shape[0])
+    if isinstance(norm, nn.BatchNorm2d):
+        scale = norm.weight.detach() * (norm.running_var + norm.eps).rsqrt()
+        w, b = w * scale[:, None], (b - norm.running_mean) * scale + norm.bias.detach()
+    elif not isinstance(norm, nn.Identity):
+        raise LusegError(f"potcrackseg inference form: unexpected {type(norm).__name__} after a 1x1 conv")
+    return w, b
+
+
+class FusedDecoderHead(nn.Module):
+    """`DecoderHead` rearranged for inference; the same outputs up to rounding (eval mode only).
+
+    DecoderHead upsamples twelve 512-channel embeddings to 1/4 scale, concatenates them three times into
+    2048-channel maps and runs three 1×1 convs of 2048 → 512 there (about 60 GMAC at 480x640, and most of
+    PotCrackSeg's CPU time in memory traffic). Two identities move all of that to the stages' own grids:
+    a 1×1 conv over a concatenation is the sum of 1×1 convs over its parts, and a per-pixel linear map
+    commutes with bilinear upsampling (whose weights sum to 1, so biases pass through unchanged). So per
+    stage i one Linear maps the concatenated RGB and depth tokens [f_rgb, f_depth] straight to the three
+    pre-activation maps [rgb fuse, depth fuse, trunk] (3E channels, weights W_i·A_i and T_i·A_i), the three
+    upsampled stage maps are summed, and one block-diagonal 1×1 conv turns ReLU of that sum into
+    [P_rgb, P_depth, M_rgb, M_depth]. The DRC refinement after M_X is the original modules.
+    """
+
+    def __init__(self, head: DecoderHead) -> None:
+        super().__init__()
+        rgb, depth = head.head_rgb, head.head_depth
+        e = rgb.linear_pred.in_channels
+        k = rgb.linear_pred.out_channels
+        fuse_rgb, fuse_depth, trunk = (
+            _conv_affine(m) for m in (rgb.linear_fuse, depth.linear_fuse, head.trunk)
+        )
+        bias = torch.cat([fuse_rgb[1], fuse_depth[1], trunk[1]])
+        self.stages = nn.ModuleList()
+        for i, (lin_rgb, lin_depth) in enumerate(zip(rgb.linear_c, depth.linear_c)):
+            cols = slice((3 - i) * e, (4 - i) * e)  # stage i+1's block of the [4, 3, 2, 1] concatenation
+            a_rgb, a_depth = lin_rgb.weight.detach(), lin_depth.weight.detach()
+            c_rgb, c_depth = a_rgb.shape[1], a_depth.shape[1]
+            w = a_rgb.new_zeros(3 * e, c_rgb + c_depth)
+            w[:e, :c_rgb] = fuse_rgb[0][:, cols] @ a_rgb
+            w[e : 2 * e, c_rgb:] = fuse_depth[0][:, cols] @ a_depth
+            w[2 * e :, :c_rgb] = trunk[0][:, cols] @ a_rgb
+            w[2 * e :, c_rgb:] = trunk[0][:, cols] @ a_depth
+            b_rgb, b_depth = lin_rgb.bias.detach(), lin_depth.bias.detach()
+            bias = bias + torch.cat(
+                [
+                    fuse_rgb[0][:, cols] @ b_rgb,
+                    fuse_depth[0][:, cols] @ b_depth,
+                    trunk[0][:, cols] @ (b_rgb + b_depth),
+                ]
+            )
+            stage = nn.Linear(c_rgb + c_depth, 3 * e, bias=i == 0, device=w.device, dtype=w.dtype)
+            stage.weight = nn.Parameter(w, requires_grad=False)
+            self.stages.append(stage)
+        # Every bias is constant over pixels (upsampling keeps constants), so stage 1 carries their sum.
+        self.stages[0].bias = nn.Parameter(bias, requires_grad=False)
+        like = rgb.linear_pred.weight
+        self.heads = nn.Conv2d(3 * e, 4 * k, 1, device=like.device, dtype=like.dtype)
+        w = self.heads.weight.detach().zero_().view(4 * k, 3 * e)
+        w[:k, :e] = rgb.linear_pred.weight.detach().flatten(1)
+        w[k : 2 * k, e : 2 * e] = depth.linear_pred.weight.detach().flatten(1)
+        w[2 * k : 3 * k, 2 * e :] = head.drc.rgb.missing.weight.detach().flatten(1)
+        w[3 * k :, 2 * e :] = head.drc.depth.missing.weight.detach().flatten(1)
+        self.heads.bias = nn.Parameter(
+            torch.cat(
+                [
+                    m.bias.detach()
+                    for m in (
+                        rgb.linear_pred,
+                        depth.linear_pred,
+                        head.drc.rgb.missing,
+                        head.drc.depth.missing,
+                    )
+                ]
+            ),
+            requires_grad=False,
+        )
+        self.refine_rgb, self.fuse_rgb = head.drc.rgb.refine, head.drc.rgb.fuse
+        self.refine_depth, self.fuse_depth = head.drc.depth.refine, head.drc.depth.fuse
+        self.embed_dim, self.num_classes = e, k
+        self.train(False)
+
+    def forward(self, feats_rgb: Sequence[Tensor], feats_depth: Sequence[Tensor]) -> dict[str, Tensor]:
+        if self.training:
+            raise LusegError("FusedDecoderHead is an inference form: use DecoderHead to train")
+        size = feats_rgb[0].shape[-2:]
+        z = None
+        for stage, f_rgb, f_depth in zip(self.stages, feats_rgb, feats_depth):
+            # Pixels as rows [B, h, w, C_rgb + C_depth]; the result viewed back as a proper channels_last
+            # map (a transpose-reshape view of tokens has odd strides at B = 1, and bilinear upsampling
+            # then falls back to a slow strided copy).
+            pixels = torch.cat([f_rgb.permute(0, 2, 3, 1), f_depth.permute(0, 2, 3, 1)], dim=-1)
+            y = stage(pixels).permute(0, 3, 1, 2)
+            if y.shape[-2:] != size:
+                y = F.interpolate(y, size=size, mode="bilinear", align_corners=False)
+            z = y if z is None else z.add_(y)  # in place: z is this forward's own (stage 1) output
+        act = F.relu_(z)
+        p_rgb, p_depth, m_rgb, m_depth = self.heads(act).split(self.num_classes, dim=1)
+        e = self.embed_dim
+        comp_rgb, comp_depth = m_rgb + self.refine_rgb(m_rgb), m_depth + self.refine_depth(m_depth)
+        return {
+            "p_rgb": p_rgb,
+            "comp_rgb": comp_rgb,
+            "fus_rgb": self.fuse_rgb(torch.cat([p_rgb, comp_rgb], dim=1)),
+            "p_depth": p_depth,
+            "comp_depth": comp_depth,
+            "fus_depth": self.fuse_depth(torch.cat([p_depth, comp_depth], dim=1)),
+            "trunk": act[:, 2 * e :],
         }
 
 

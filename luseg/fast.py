@@ -14,6 +14,10 @@ like the original in eval mode, built in these steps (each recorded in `FastMode
    exactly once and the layer's output had exactly one reader, the BatchNorm. Folding is done in
    float64 and checked there against the unfolded network on the same crop (relative error ≤
    `FOLD_RTOL`), else it is undone and the report says so; the weights are then rounded to fp32 once.
+2b. **Inference forms.** A module may offer `inference_form()`: an equivalent module that computes the
+   same eval-mode function more cheaply (e.g. PotCrackSeg's decoder, `baselines.potcrackseg.
+   FusedDecoderHead`, which moves its 1×1 convs from the concatenated 1/4-scale maps to the stages' own
+   grids). It is swapped in after the folds and checked with them, in float64, the same way.
 3. **Memory format**: channels_last (NHWC) for weights and 4-D inputs, or NCHW. Convolution networks
    gain from NHWC, but some ops (e.g. bilinear upsampling on CPU) are slower in it, so by default
    (`channels_last="auto"`) both are timed on the example batch and the faster is kept.
@@ -268,6 +272,7 @@ class FastReport:
     """What `make_fast` did, for the bench rows and the evaluation logs."""
 
     folded: int = 0  # BatchNorms folded into the preceding layer
+    inference_forms: list[str] = field(default_factory=list)  # modules swapped for their inference_form()
     norms_left: int = 0  # BatchNorms still in the network (not foldable)
     fold_rel_err: float | None = None  # folded vs unfolded float64, max |Δ| / max |logits|, on the probe crop
     dropped: list[str] = field(default_factory=list)  # out-of-tree modules removed (e.g. the teacher)
@@ -281,6 +286,7 @@ class FastReport:
 
     def summary(self) -> str:
         parts = [f"folded {self.folded} BN", f"{self.norms_left} BN left", self.dtype]
+        parts += [f"inference form of {', '.join(self.inference_forms)}"] if self.inference_forms else []
         parts += ["channels_last"] if self.channels_last else []
         parts += [
             f"compiled ({self.compile_s:.0f} s)" if self.compile_s is not None else "compiled"
@@ -426,6 +432,7 @@ def make_fast(
     dtype: str | torch.dtype = "auto",
     channels_last: bool | str = "auto",
     fold: bool = True,
+    inference_forms: bool = True,
     compile: bool = False,
 ) -> FastModel:
     """The fastest inference equivalent of `model` (module doc): a FastModel on `model`'s device.
@@ -434,7 +441,7 @@ def make_fast(
     first sample is used to find and check the BatchNorm folds, the whole batch to pick the memory
     format and to compile. `dtype`: "auto" (bf16 where native, see `native_bf16`, else fp32), "bf16" or
     "fp32". `channels_last`: True, False or "auto" (time both, keep the faster). `fold=False` keeps the
-    BatchNorms; `compile=True` adds torch.compile (its first-call time is `report.compile_s`). `model`
+    BatchNorms; `inference_forms=False` keeps modules that offer an inference form; `compile=True` adds torch.compile (its first-call time is `report.compile_s`). `model`
     itself is not changed.
     """
     device = next(model.parameters()).device
@@ -450,8 +457,8 @@ def make_fast(
     if channels_last not in (True, False, "auto"):
         raise LusegError(f"make_fast: channels_last must be True, False or 'auto', got {channels_last!r}")
     report = FastReport(dropped=dropped, dtype=str(dtype).removeprefix("torch."))
-    if fold:
-        _fold_checked(net, probe_batch(example_batch), report)
+    if fold or inference_forms:
+        _rewrite_checked(net, probe_batch(example_batch), report, fold, inference_forms)
     report.norms_left = count_norms(net)
     net = net.to(dtype=dtype)
     fast = FastModel(net, dtype, True, report)
@@ -464,22 +471,39 @@ def make_fast(
     return fast
 
 
-def _fold_checked(net: nn.Module, probe: Mapping[str, Any], report: FastReport) -> None:
-    """Fold in place, in float64, and check the folded logits against the unfolded ones (module doc).
+def _swap_inference_forms(net: nn.Module) -> list[tuple[str, nn.Module, nn.Module]]:
+    """Replace, in place, every module that offers `inference_form()` (outermost first) by that form;
+    returns (path, original, form) for each, so the swap can be undone."""
+    swapped: list[tuple[str, nn.Module, nn.Module]] = []
+    for path, module in list(net.named_modules()):
+        inside = any(path.startswith(f"{p}.") for p, _, _ in swapped)
+        if not inside and callable(getattr(module, "inference_form", None)):
+            form = module.inference_form()
+            _replace(net, module, form)
+            swapped.append((path or "<root>", module, form))
+    return swapped
 
-    In float64 a correct fold changes the logits by ~1e-12 while a wrong one changes them by O(1), so
+
+def _rewrite_checked(
+    net: nn.Module, probe: Mapping[str, Any], report: FastReport, fold: bool, forms: bool
+) -> None:
+    """Fold (step 2) and swap in inference forms (step 2b) in place, in float64, and check the rewritten
+    logits against the original ones on the probe crop (module doc).
+
+    In float64 a correct rewrite changes the logits by ~1e-12 while a wrong one changes them by O(1), so
     the check is sharp even for 150-layer networks (whose fp32 re-association noise reaches ~1e-4).
-    The weights are rounded to fp32 once, after folding. A failed check undoes every fold.
+    The weights are rounded to fp32 once, afterwards. A failed check undoes every rewrite.
     """
     probe64 = {
         k: v.double() if isinstance(v, Tensor) and v.is_floating_point() else v for k, v in probe.items()
     }
     net.double()
+    saved, swapped = [], []
     try:
         with torch.no_grad():
             before = net(dict(probe64))["logits"]
-            pairs = find_fold_pairs(net, probe64)
             modules = dict(net.named_modules())
+            pairs = find_fold_pairs(net, probe64) if fold else []
             saved = [
                 (modules[lp], modules[lp].weight, modules[lp].bias, modules[bp], nn.Identity())
                 for lp, bp in pairs
@@ -487,8 +511,10 @@ def _fold_checked(net: nn.Module, probe: Mapping[str, Any], report: FastReport) 
             for layer, _, _, bn, identity in saved:
                 fold_into(layer, bn)
                 _replace(net, bn, identity)
+            swapped = _swap_inference_forms(net) if forms else []
             after = net(dict(probe64))["logits"]
-    except RuntimeError as err:  # a model that cannot run in float64: leave it unfolded, say why
+    except RuntimeError as err:  # a model that cannot run in float64: leave it as it is, say why
+        _undo(net, saved, swapped)
         net.float()
         report.notes.append(
             f"BatchNorm folding skipped: the float64 check failed to run ({str(err).splitlines()[0]})"
@@ -496,17 +522,22 @@ def _fold_checked(net: nn.Module, probe: Mapping[str, Any], report: FastReport) 
         return
     report.fold_rel_err = _rel_err(after, before)
     report.folded = len(pairs)
+    report.inference_forms = [path for path, _, _ in swapped]
     if report.fold_rel_err > FOLD_RTOL:
-        note = (
-            f"BatchNorm folding undone: folded logits differ by {report.fold_rel_err:.2e} (relative, float64)"
-        )
+        note = f"rewrites undone: rewritten logits differ by {report.fold_rel_err:.2e} (relative, float64)"
         warnings.warn(note, stacklevel=3)
         report.notes.append(note)
-        report.folded = 0
-        for layer, weight, bias, bn, identity in saved:
-            layer.weight, layer.bias = weight, bias
-            _replace(net, identity, bn)
+        report.folded, report.inference_forms = 0, []
+        _undo(net, saved, swapped)
     net.float()
+
+
+def _undo(net: nn.Module, saved: list, swapped: list) -> None:
+    for _, original, form in reversed(swapped):
+        _replace(net, form, original)
+    for layer, weight, bias, bn, identity in saved:
+        layer.weight, layer.bias = weight, bias
+        _replace(net, identity, bn)
 
 
 def fast_inference(model: nn.Module, **options: Any) -> Callable[[Mapping[str, Any]], Tensor]:

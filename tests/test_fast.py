@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import pytest
 import torch
 from torch import nn
@@ -185,9 +187,60 @@ def test_a_fold_that_fails_its_check_is_undone(monkeypatch):
             layer.bias.add_(1.0)  # a bug in the fold
 
     monkeypatch.setattr("luseg.fast.fold_into", wrong_fold)
-    with pytest.warns(UserWarning, match="folding undone"):
+    with pytest.warns(UserWarning, match="rewrites undone"):
         fast = make_fast(net, batch, dtype="fp32", channels_last=False)
     assert fast.report.folded == 0 and fast.report.norms_left == 7
+    assert rel_err(fast(batch)["logits"], ref) < 1e-6
+
+
+def test_inference_forms_are_swapped_in_checked_and_switchable():
+    model = smoke_model("potcrackseg")
+    batch = random_batch((64, 96), 2, CPU, seed=7)
+    with torch.no_grad():
+        ref = model(batch)["logits"]
+    fast = make_fast(model, batch, dtype="fp32", channels_last=False)
+    assert fast.report.inference_forms == ["decode_head"]
+    assert type(fast.net.decode_head).__name__ == "FusedDecoderHead"
+    assert type(model.decode_head).__name__ == "DecoderHead"  # the original is untouched
+    assert fast.report.fold_rel_err < 1e-10 and rel_err(fast(batch)["logits"], ref) < 1e-4
+    plain = make_fast(model, batch, dtype="fp32", channels_last=False, inference_forms=False)
+    assert plain.report.inference_forms == [] and type(plain.net.decode_head).__name__ == "DecoderHead"
+
+
+class WrongForm(nn.Module):
+    """A module whose offered inference form computes something else: make_fast must refuse it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.conv = nn.Conv2d(3, 3, 1)
+
+    def inference_form(self) -> nn.Module:
+        wrong = copy.deepcopy(self.conv)
+        with torch.no_grad():
+            wrong.bias.add_(1.0)
+        return wrong
+
+    def forward(self, x):
+        return self.conv(x)
+
+
+def test_a_wrong_inference_form_is_undone():
+    class Wrapper(nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.body = WrongForm()
+
+        def forward(self, batch):
+            return {"logits": self.body(batch["rgb"])}
+
+    torch.manual_seed(0)
+    net = Wrapper().eval()
+    batch = random_batch((16, 16), 2, CPU, seed=8)
+    with torch.no_grad():
+        ref = net(batch)["logits"]
+    with pytest.warns(UserWarning, match="rewrites undone"):
+        fast = make_fast(net, batch, dtype="fp32", channels_last=False)
+    assert fast.report.inference_forms == [] and isinstance(fast.net.body, WrongForm)
     assert rel_err(fast(batch)["logits"], ref) < 1e-6
 
 

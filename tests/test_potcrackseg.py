@@ -13,6 +13,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from baselines.potcrackseg import OUTPUT_KEYS, PotCrackSeg, complement_target, potcrackseg_drop_path_rates
 from luseg.data import LunarSeg, collate
+from luseg.errors import LusegError
 from luseg.metrics import ConfusionMatrix
 from luseg.models.registry import build_model
 
@@ -144,6 +145,31 @@ def test_every_output_shape(size):
         meta = paper({k: v.to("meta") for k, v in _batch(1, h, w).items()})
     assert tuple(meta["trunk"].shape) == (1, 512, *q)
     assert tuple(meta["logits"].shape) == (1, 3, h, w)
+
+
+@pytest.mark.parametrize("size", [(64, 96), (72, 100)])
+def test_inference_form_computes_the_same_outputs(size):
+    """FusedDecoderHead (the fast path's decoder) equals DecoderHead in float64 on every output, BatchNorms
+    unfolded with non-trivial statistics, also where the stage grids do not divide the 1/4 grid evenly."""
+    torch.manual_seed(0)
+    model = build_model({"name": "potcrackseg", "backbone": "tiny", "embed_dim": 32}).double()
+    for bn in (m for m in model.modules() if isinstance(m, torch.nn.BatchNorm2d)):
+        bn.running_mean.normal_()
+        bn.running_var.uniform_(0.5, 2.0)
+        bn.weight.data.normal_()
+        bn.bias.data.normal_()
+    model.eval()
+    batch = {k: v.double() if v.is_floating_point() else v for k, v in _batch(2, *size).items()}
+    with torch.no_grad():
+        ref = model(batch)
+        model.decode_head = model.decode_head.inference_form()
+        out = model(batch)
+    assert set(out) == set(ref)
+    for key in ref:
+        assert out[key].shape == ref[key].shape
+        assert float((out[key] - ref[key]).abs().max() / ref[key].abs().max()) < 1e-12, key
+    with pytest.raises(LusegError, match="inference form"):
+        model.train()(batch)
 
 
 def test_forward_backward_and_loss_terms():
