@@ -614,9 +614,10 @@ def format_parity(r: Mapping[str, Any]) -> str:
             f"(delta {r['miou_delta']:+.2f} points)"
         )
     line += f"; targets (>= 99.5 %, |delta| <= 0.2): {'met' if r['targets_met'] else 'NOT met'}"
+    fast = r["fast"]
+    forms = f", inference form of {', '.join(fast['inference_forms'])}" if fast.get("inference_forms") else ""
     return (
-        line
-        + f"\nfast path: {r['fast']['folded']} BN folded, {r['fast']['norms_left']} left, {r['fast']['dtype']}"
+        line + f"\nfast path: {fast['folded']} BN folded, {fast['norms_left']} left, {fast['dtype']}{forms}"
     )
 
 
