@@ -485,6 +485,9 @@ def _progress_line(row: Mapping[str, Any]) -> str:
     note = ""
     if fast:
         note = f"  [folded {fast['folded']} BN, {fast['norms_left']} left, {fast['dtype']}"
+        note += (
+            f", inference form of {', '.join(fast['inference_forms'])}" if fast.get("inference_forms") else ""
+        )
         note += f", compiled in {fast['compile_s']:.0f} s" if fast.get("compiled") else ""
         note += "]"
     return (

@@ -685,6 +685,22 @@ class BenchRow:
         return str(self.row.get("model"))
 
     @property
+    def base_model(self) -> str:
+        """The registered name: `luseg` for the bench spec `luseg[model.contrastive_weight=0.0]`."""
+        return self.model.split("[", 1)[0]
+
+    def label(self) -> str:
+        """The method's table label, with the spec's overrides (paths shortened to file names)."""
+        name = DEFAULT_LABELS.get(self.base_model, self.base_model)
+        if "[" not in self.model:
+            return name
+        overrides = self.model.split("[", 1)[1].rstrip("]").split(";")
+        short = [
+            f"{k.removeprefix('model.')}={Path(v).name}" for k, _, v in (o.partition("=") for o in overrides)
+        ]
+        return f"{name} ({', '.join(short)})"
+
+    @property
     def size(self) -> list[int] | None:
         return parse_size(self.row.get("size"))
 
@@ -749,7 +765,7 @@ def _bench_key(b: BenchRow, order: Mapping[str, int]) -> tuple:
     precision = str(b.row.get("precision"))
     batch = int(b.row.get("batch") or 1)
     return (
-        order.get(b.model, len(order)),
+        order.get(b.base_model, len(order)),
         b.model,
         b.device,
         b.size or [],
@@ -774,10 +790,16 @@ def runtime_table(collection: Collection, bench: Sequence[BenchRow], files: Sequ
         bench
     )  # runs/: this profile's bench file; reports/bench/: every row (e.g. GPU, paper settings)
     columns = ["Method", "Model", "Profile", "Input H×W", "Batch", "Precision", "channels_last", "Device", "Hardware",
-               "Median ms", "p90 ms", "Images/s", "Params (M)", "GMACs", "Source"]  # fmt: skip
+               "Median ms", "p90 ms", "Speed-up vs fp32", "Images/s", "Params (M)", "GMACs", "Source"]  # fmt: skip
     csv_columns = ["method", "model", "profile", "height", "width", "batch", "precision", "channels_last", "device",
-                   "hardware", "median_ms", "p90_ms", "images_per_s", "params", "gmacs", "source"]  # fmt: skip
+                   "hardware", "median_ms", "p90_ms", "speedup_vs_fp32", "images_per_s", "params", "gmacs",
+                   "source"]  # fmt: skip
     md_rows, csv_rows = [], []
+
+    def setting(b: BenchRow) -> tuple:  # rows of one `luseg bench` setting, whose fp32 row is the reference
+        return b.source, b.model, b.device, tuple(b.size or ()), int(b.row.get("batch") or 1)
+
+    fp32 = {setting(b): float(b.row["median_ms"]) for b in rows if b.row.get("precision") == "fp32"}
     for b in rows:
         r = b.row
         size = b.size
@@ -785,18 +807,20 @@ def runtime_table(collection: Collection, bench: Sequence[BenchRow], files: Sequ
         median = float(r["median_ms"])
         ips = batch * 1000.0 / median if median > 0 else math.nan
         params = r.get("params")
+        speedup = fp32[setting(b)] / median if setting(b) in fp32 and median > 0 else None
         md_rows.append([
-            DEFAULT_LABELS.get(b.model, b.model), b.model, str(r.get("profile") or "n/a"),
+            b.label(), b.model, str(r.get("profile") or "n/a"),
             f"{size[0]}×{size[1]}" if size else "n/a", str(batch),
             str(r.get("precision", "n/a")), str(bool(r.get("channels_last"))), b.device, b.hardware(),
-            _num(median, ".2f"), _num(r.get("p90_ms"), ".2f"), _num(ips, ".1f"),
+            _num(median, ".2f"), _num(r.get("p90_ms"), ".2f"), _num(speedup, ".2f") + "×" * (speedup is not None),
+            _num(ips, ".1f"),
             _num(float(params) / 1e6 if params is not None else None, ".2f"), _num(r.get("gmacs"), ".2f"), b.source,
         ])  # fmt: skip
         csv_rows.append([
-            DEFAULT_LABELS.get(b.model, b.model), b.model, r.get("profile") or "", size[0] if size else "",
+            b.label(), b.model, r.get("profile") or "", size[0] if size else "",
             size[1] if size else "", batch,
             r.get("precision", ""), bool(r.get("channels_last")), b.device, b.hardware(), _num(median, ".4f"),
-            _num(r.get("p90_ms"), ".4f"), _num(ips, ".4f"), params if params is not None else "",
+            _num(r.get("p90_ms"), ".4f"), _num(speedup, ".4f") if speedup is not None else "", _num(ips, ".4f"), params if params is not None else "",
             _num(r.get("gmacs"), ".4f"), b.source,
         ])  # fmt: skip
     gpu = any(b.device.startswith("cuda") for b in rows)
@@ -812,7 +836,7 @@ def runtime_table(collection: Collection, bench: Sequence[BenchRow], files: Sequ
         "runs on the machine are noisy.",
     ]
     table = Table("runtime", TITLES["runtime"], header, columns, md_rows, csv_columns, csv_rows)
-    table.numeric_from, table.text_columns = 3, (5, 6, 7, 8, 14)
+    table.numeric_from, table.text_columns = 3, (5, 6, 7, 8, 15)
     if not rows:
         table.empty_text = (
             "No bench rows yet: run `luseg sweep experiments/sweeps/runtime.yaml --profile "

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import copy
+import importlib.util
+from pathlib import Path
 
 import pytest
 import torch
@@ -267,6 +269,17 @@ def test_cdfm_does_not_change_the_inference_graph(tmp_path):
 
 
 # --- parity and the lazy wrapper --------------------------------------------------------------------------
+
+
+def test_cdfm_latency_script_times_identical_graphs():
+    """experiments/cdfm_latency.py (the interleaved λ = 1 vs λ = 0 measurement) at the smoke size."""
+    path = Path(__file__).parents[1] / "experiments" / "cdfm_latency.py"
+    spec = importlib.util.spec_from_file_location("cdfm_latency", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    out = script.main(["--profile", "smoke", "--runs", "3"])
+    assert len(out) == 3 and len({r["graph_sha"] for r in out.values()}) == 1
+    assert all(0 < r["min_ms"] <= r["median_ms"] <= r["max_ms"] for r in out.values())
 
 
 def test_parity_counts_agreement_and_miou():
