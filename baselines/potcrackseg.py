@@ -100,8 +100,8 @@ class MLPHead(nn.Module):
             b, _, h, w = f.shape
             e = lin(f.flatten(2).transpose(1, 2)).transpose(1, 2).reshape(b, -1, h, w)
             if e.shape[-2:] != size:
-                # NCHW first: the token reshape yields a channels_last view, and CPU bilinear upsampling
-                # of channels_last is ~5x slower (and hands NCHW to the concat anyway).
+                # NCHW first: the token reshape yields a view with channels_last strides (and an odd batch
+                # stride at B = 1) that CPU bilinear upsampling copies slowly; the concat wants NCHW anyway.
                 e = F.interpolate(e.contiguous(), size=size, mode="bilinear", align_corners=False)
             out.append(e)
         return out
