@@ -27,7 +27,6 @@ import leaves no torn file and fails `luseg data check` (no test.txt) instead of
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import sys
 from dataclasses import dataclass
@@ -37,6 +36,7 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from luseg.atomic import atomic_write
 from luseg.data.files import read_bytes, read_png, read_rgb
 from luseg.errors import DatasetError, LusegError
 
@@ -197,9 +197,9 @@ def import_npo_samples(
         summary.class_pixels += np.bincount(label.ravel(), minlength=3)[:3]
         summary.depth_valid += int(np.count_nonzero(depth))
         summary.pixels += depth.size
-    _write_atomic(dst / "train.txt", b"")
-    _write_atomic(dst / "validation.txt", b"")
-    _write_atomic(dst / "test.txt", "".join(f"{i}\n" for i in ids).encode())
+    atomic_write(dst / "train.txt", b"")
+    atomic_write(dst / "validation.txt", b"")
+    atomic_write(dst / "test.txt", "".join(f"{i}\n" for i in ids).encode())
     return summary
 
 
@@ -215,9 +215,9 @@ def _import_frame(src: Path, dst: Path, i: str, tolerance: float) -> tuple[np.nd
                 f"{path}: size {image.shape[1]}x{image.shape[0]} does not match {left_path} "
                 f"({rgb.shape[1]}x{rgb.shape[0]}) (W x H)"
             )
-    _write_atomic(dst / "left" / f"left{i}.png", read_bytes(left_path))
-    _write_atomic(dst / "labels" / f"label{i}.png", _png(label))
-    _write_atomic(dst / "depth" / f"depth{i}.png", _png(depth))
+    atomic_write(dst / "left" / f"left{i}.png", read_bytes(left_path))
+    atomic_write(dst / "labels" / f"label{i}.png", _png(label))
+    atomic_write(dst / "depth" / f"depth{i}.png", _png(depth))
     return label, depth
 
 
@@ -226,19 +226,6 @@ def _png(image: np.ndarray) -> bytes:
     if not ok:
         raise LusegError("PNG encoding failed")
     return buf.tobytes()
-
-
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 # ---- CLI ---------------------------------------------------------------------------------------------

@@ -22,16 +22,15 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 import zipfile
 from collections.abc import Iterable, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
 from luseg import CLASS_NAMES, IGNORE_INDEX, NUM_CLASSES
+from luseg.atomic import atomic_write
 from luseg.errors import LusegError
 
 __all__ = [
@@ -39,7 +38,6 @@ __all__ = [
     "ConfusionMatrix",
     "SplitCounts",
     "absent_classes",
-    "atomic_write_bytes",
     "batch_confusion",
     "bootstrap_miou",
     "compute_metrics",
@@ -48,28 +46,6 @@ __all__ = [
 
 AVERAGES = ("nanmean", "nan_to_zero")
 _COUNTS_VERSION = 1
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Atomic writes (DESIGN §3.6: a crash leaves the old file or the new one, never a torn one)
-# ----------------------------------------------------------------------------------------------------------
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically: a temporary file in the same folder, fsync, then os.replace.
-
-    The parent folder is created if needed. The temporary file is removed if anything fails.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -427,7 +403,7 @@ class SplitCounts:
         """Write the counts file atomically (compressed npz, no pickles)."""
         buf = io.BytesIO()
         np.savez_compressed(buf, **self.to_arrays())
-        atomic_write_bytes(path, buf.getvalue())
+        atomic_write(path, buf.getvalue())
 
     @classmethod
     def load_npz(cls, path: str | os.PathLike[str]) -> SplitCounts:

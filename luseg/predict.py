@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from luseg import CLASS_COLORS
+from luseg.atomic import atomic_write
 from luseg.data import DATASETS, normalise
 from luseg.data.depth import DEFAULT_MAX_RANGE_M
 from luseg.data.files import check_same_size, read_depth, read_rgb
@@ -24,7 +25,7 @@ from luseg.data.sample import make_item
 from luseg.data.transforms import resize_nearest, resize_rgb
 from luseg.errors import LusegError
 from luseg.evaluate import PRECISIONS, load_run_model, prepare_for_inference
-from luseg.runs import Run, atomic_write
+from luseg.runs import Run
 
 
 def frame_item(rgb_path: Path, depth_path: Path, data_cfg: dict) -> tuple[dict, np.ndarray]:

@@ -39,10 +39,11 @@ from typing import Any
 
 import numpy as np
 
+from luseg.atomic import atomic_write
 from luseg.config import config_hash
 from luseg.errors import LusegError
 from luseg.metrics import SplitCounts, bootstrap_miou, compute_metrics
-from luseg.runs import Run, atomic_write, read_json, semantic_config
+from luseg.runs import Run, read_json, semantic_config
 
 TABLES = ("main", "per_scene", "npo", "ablation", "runtime")
 TITLES = {

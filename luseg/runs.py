@@ -26,7 +26,6 @@ import platform
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -35,6 +34,7 @@ from typing import Any
 import torch
 import yaml
 
+from luseg.atomic import atomic_write
 from luseg.config import config_hash, dump_yaml
 from luseg.errors import LusegError
 
@@ -49,50 +49,6 @@ NON_SEMANTIC = (
     "threads",
     "viz",
 )
-
-
-# --- atomic writes ---------------------------------------------------------------------------------
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:  # makes the rename itself durable; not supported on every platform/filesystem
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _atomic(path: Path, write) -> None:
-    """Call `write(file)` on a temporary file beside `path`, fsync it, then rename it over `path`."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-
-
-def atomic_write(path: str | Path, data: bytes | str) -> None:
-    """Write `data` to `path` atomically (temporary file in the same folder + fsync + os.replace)."""
-    payload = data.encode() if isinstance(data, str) else bytes(data)
-    _atomic(Path(path), lambda f: f.write(payload))
-
-
-def atomic_torch_save(obj: Any, path: str | Path) -> None:
-    """torch.save `obj` to `path` atomically. Store only what `torch.load(weights_only=True)` accepts."""
-    _atomic(Path(path), lambda f: torch.save(obj, f))
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:

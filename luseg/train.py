@@ -44,6 +44,7 @@ import torch
 from tqdm import tqdm
 
 from luseg import distributed
+from luseg.atomic import atomic_torch_save
 from luseg.config import EXPERIMENTS, merge, parse_overrides, resolve
 from luseg.data import build_dataset, make_loader, set_epoch
 from luseg.distributed import Dist
@@ -53,7 +54,6 @@ from luseg.models.registry import build_model
 from luseg.optim import build_optimizer, build_scheduler
 from luseg.runs import (
     Run,
-    atomic_torch_save,
     environment,
     load_checkpoint,
     model_label,

@@ -25,9 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
+from luseg.atomic import atomic_write
 from luseg.evaluate import summarise
 from luseg.metrics import SplitCounts
-from luseg.runs import Run, atomic_write, run_id, write_json
+from luseg.runs import Run, run_id, write_json
 
 HERE = Path(__file__).resolve().parent
 RUNS = HERE / "fixtures" / "runs"

@@ -9,6 +9,7 @@ import torch
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
+from luseg.atomic import atomic_torch_save
 from luseg.bench import (
     REQUIRED_KEYS,
     BenchOptions,
@@ -24,7 +25,7 @@ from luseg.config import resolve
 from luseg.ddp_check import write_toy_dataset
 from luseg.errors import LusegError
 from luseg.models import build_model
-from luseg.runs import Run, atomic_torch_save
+from luseg.runs import Run
 
 CPU = torch.device("cpu")
 

@@ -14,7 +14,6 @@ from luseg.metrics import (
     ConfusionMatrix,
     SplitCounts,
     absent_classes,
-    atomic_write_bytes,
     batch_confusion,
     bootstrap_miou,
     compute_metrics,
@@ -336,17 +335,6 @@ def test_split_counts_merge_and_bad_files(tmp_path):
         SplitCounts.load_npz(bad)
     with pytest.raises(ValueError, match="name per image"):
         SplitCounts(keep_images=True).update(np.zeros((2, 3, 3), int), np.zeros((2, 3, 3), int), ["a", "b"])
-
-
-def test_atomic_write_bytes_replaces_or_keeps_old(tmp_path):
-    path = tmp_path / "sub" / "file.bin"
-    atomic_write_bytes(path, b"first")
-    atomic_write_bytes(path, b"second")
-    assert path.read_bytes() == b"second"
-    with pytest.raises(TypeError):
-        atomic_write_bytes(path, "not bytes")  # type: ignore[arg-type]
-    assert path.read_bytes() == b"second"
-    assert os.listdir(path.parent) == ["file.bin"]
 
 
 # --- bootstrap ---------------------------------------------------------------------------------------------

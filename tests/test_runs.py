@@ -8,48 +8,15 @@ import os
 import pytest
 import torch
 
-import luseg.runs
+from luseg.atomic import atomic_torch_save
 from luseg.errors import LusegError
 from luseg.runs import (
     Run,
-    atomic_torch_save,
-    atomic_write,
     load_checkpoint,
     run_id,
     semantic_config,
     write_json,
 )
-
-
-def _crash_on_replace(monkeypatch):
-    def boom(src, dst):
-        raise OSError("simulated crash between write and rename")
-
-    monkeypatch.setattr(luseg.runs.os, "replace", boom)
-
-
-def test_atomic_write_replaces_and_a_crash_keeps_the_old_file(tmp_path, monkeypatch):
-    path = tmp_path / "sub" / "metrics.jsonl"
-    atomic_write(path, "old\n")
-    atomic_write(path, b"new\n")
-    assert path.read_bytes() == b"new\n"
-    _crash_on_replace(monkeypatch)
-    with pytest.raises(OSError, match="simulated crash"):
-        atomic_write(path, "torn" * 10_000)
-    assert path.read_text() == "new\n"
-    assert sorted(p.name for p in path.parent.iterdir()) == ["metrics.jsonl"]  # no temporary left over
-
-
-def test_atomic_torch_save_crash_and_weights_only(tmp_path, monkeypatch):
-    path = tmp_path / "checkpoints" / "last.pt"
-    first = {"model": {"w": torch.arange(4.0)}, "epoch": 1, "rng": [{"torch": torch.get_rng_state()}]}
-    atomic_torch_save(first, path)
-    _crash_on_replace(monkeypatch)
-    with pytest.raises(OSError):
-        atomic_torch_save({"model": {"w": torch.zeros(10_000)}, "epoch": 2}, path)
-    back = load_checkpoint(path)
-    assert back["epoch"] == 1 and torch.equal(back["model"]["w"], torch.arange(4.0))
-    assert [p.name for p in path.parent.iterdir()] == ["last.pt"]
 
 
 def test_a_torn_checkpoint_is_a_clear_error(tmp_path):

@@ -20,8 +20,7 @@ import torch.nn.functional as F
 import yaml
 from torch import nn
 
-import luseg.metrics
-import luseg.runs
+import luseg.atomic
 import luseg.train
 from luseg.config import resolve
 from luseg.ddp_check import write_toy_dataset
@@ -131,18 +130,13 @@ def test_run_artefacts_and_done_last(setup, tmp_path, monkeypatch):
     experiments, _ = setup
     cfg = tiny_config(experiments)
     written: list[str] = []
-    real_atomic, real_bytes = luseg.runs._atomic, luseg.metrics.atomic_write_bytes
+    real_write_with = luseg.atomic.write_with
 
-    def spy_atomic(path, write):
+    def spy(path, write):  # every artefact goes through luseg.atomic.write_with
         written.append(Path(path).name)
-        real_atomic(path, write)
+        real_write_with(path, write)
 
-    def spy_bytes(path, data):
-        written.append(Path(path).name)
-        real_bytes(path, data)
-
-    monkeypatch.setattr(luseg.runs, "_atomic", spy_atomic)
-    monkeypatch.setattr(luseg.metrics, "atomic_write_bytes", spy_bytes)
+    monkeypatch.setattr(luseg.atomic, "write_with", spy)
     run = Run(train(cfg, tmp_path / "run", experiments=experiments))
 
     assert written[-1] == "DONE" and written.count("DONE") == 1
