@@ -51,7 +51,8 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from luseg.config import parse_overrides, resolve
 from luseg.errors import LusegError
-from luseg.fast import CudaGraphModel, graph_digest, make_fast, native_bf16, parity, probe_batch
+from luseg.fast import CudaGraphModel, graph_digest, make_fast, parity, probe_batch
+from luseg.hardware import cpu_name, native_bf16
 from luseg.models.registry import build_model
 from luseg.params import build_meta
 from luseg.runs import write_json
@@ -172,17 +173,6 @@ def pick_device(name: str) -> torch.device:
 
 
 # --- hardware and measurement ---------------------------------------------------------------------------
-
-
-def cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def hardware(device: torch.device) -> dict[str, Any]:

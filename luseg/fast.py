@@ -51,6 +51,7 @@ from torch.utils._pytree import tree_flatten
 
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
+from luseg.hardware import native_bf16
 from luseg.metrics import ConfusionMatrix
 
 FOLD_RTOL = 1e-8  # folded vs unfolded float64 logits: max |Δ| / max |logits| on the probe crop
@@ -62,32 +63,6 @@ _METADATA = frozenset(
     "__get__ dim size numel stride is_contiguous __len__ is_floating_point is_complex element_size "
     "data_ptr storage_offset nelement ndimension get_device has_names".split()
 )
-
-
-# --- hardware ------------------------------------------------------------------------------------------
-
-
-def cpu_flags() -> set[str]:
-    """The CPU's feature flags from /proc/cpuinfo (empty where that file does not exist)."""
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("flags"):
-                    return set(line.split(":", 1)[1].split())
-    except OSError:
-        pass
-    return set()
-
-
-def native_bf16(device: torch.device | str = "cpu") -> bool:
-    """True where bf16 matrix work is native: a CUDA GPU with bf16, or a CPU with AMX-bf16 / AVX512-bf16."""
-    device = torch.device(device)
-    if device.type == "cuda":
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
-    caps = getattr(torch.cpu, "get_capabilities", dict)()
-    if caps:
-        return bool(caps.get("amx_bf16") or caps.get("avx512_bf16"))
-    return bool({"amx_bf16", "avx512_bf16"} & cpu_flags())
 
 
 # --- tracing one eval forward ----------------------------------------------------------------------------

@@ -37,6 +37,7 @@ import yaml
 from luseg.atomic import atomic_write
 from luseg.config import config_hash, dump_yaml
 from luseg.errors import LusegError
+from luseg.hardware import cpu_name
 
 # Dotted keys dropped before hashing and before comparing a rerun's config with the stored one.
 NON_SEMANTIC = (
@@ -227,9 +228,7 @@ def environment(device: torch.device, world_size: int = 1) -> dict[str, Any]:
         "cudnn": torch.backends.cudnn.version() if cuda else None,
         "numpy": np.__version__,
         "device": str(device),
-        "device_name": torch.cuda.get_device_name(device)
-        if cuda
-        else platform.processor() or platform.machine(),
+        "device_name": torch.cuda.get_device_name(device) if cuda else cpu_name(),
         "threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
         "world_size": world_size,
