@@ -196,6 +196,16 @@ def _conv_affine(block: nn.Sequential) -> tuple[Tensor, Tensor]:
     return w, b
 
 
+def _frozen_linear(weight: Tensor, bias: Tensor | None) -> nn.Linear:
+    layer = nn.Linear(
+        weight.shape[1], weight.shape[0], bias=bias is not None, device=weight.device, dtype=weight.dtype
+    )
+    layer.weight = nn.Parameter(weight.clone(), requires_grad=False)
+    if bias is not None:
+        layer.bias = nn.Parameter(bias.clone(), requires_grad=False)
+    return layer
+
+
 class FusedDecoderHead(nn.Module):
     """`DecoderHead` rearranged for inference; the same outputs up to rounding (eval mode only).
 
@@ -210,61 +220,33 @@ class FusedDecoderHead(nn.Module):
     [P_rgb, P_depth, M_rgb, M_depth]. The DRC refinement after M_X is the original modules.
     """
 
+    @torch.no_grad()
     def __init__(self, head: DecoderHead) -> None:
         super().__init__()
-        rgb, depth = head.head_rgb, head.head_depth
-        e = rgb.linear_pred.in_channels
-        k = rgb.linear_pred.out_channels
-        fuse_rgb, fuse_depth, trunk = (
+        rgb, depth, drc = head.head_rgb, head.head_depth, head.drc
+        e, k = rgb.linear_pred.in_channels, rgb.linear_pred.out_channels
+        (w_rgb, b_rgb), (w_depth, b_depth), (w_trunk, b_trunk) = (
             _conv_affine(m) for m in (rgb.linear_fuse, depth.linear_fuse, head.trunk)
         )
-        bias = torch.cat([fuse_rgb[1], fuse_depth[1], trunk[1]])
-        self.stages = nn.ModuleList()
-        for i, (lin_rgb, lin_depth) in enumerate(zip(rgb.linear_c, depth.linear_c)):
+        weights, bias = [], torch.cat([b_rgb, b_depth, b_trunk])
+        for i, (a_rgb, a_depth) in enumerate(zip(rgb.linear_c, depth.linear_c)):
             cols = slice((3 - i) * e, (4 - i) * e)  # stage i+1's block of the [4, 3, 2, 1] concatenation
-            a_rgb, a_depth = lin_rgb.weight.detach(), lin_depth.weight.detach()
-            c_rgb, c_depth = a_rgb.shape[1], a_depth.shape[1]
-            w = a_rgb.new_zeros(3 * e, c_rgb + c_depth)
-            w[:e, :c_rgb] = fuse_rgb[0][:, cols] @ a_rgb
-            w[e : 2 * e, c_rgb:] = fuse_depth[0][:, cols] @ a_depth
-            w[2 * e :, :c_rgb] = trunk[0][:, cols] @ a_rgb
-            w[2 * e :, c_rgb:] = trunk[0][:, cols] @ a_depth
-            b_rgb, b_depth = lin_rgb.bias.detach(), lin_depth.bias.detach()
-            bias = bias + torch.cat(
-                [
-                    fuse_rgb[0][:, cols] @ b_rgb,
-                    fuse_depth[0][:, cols] @ b_depth,
-                    trunk[0][:, cols] @ (b_rgb + b_depth),
-                ]
-            )
-            stage = nn.Linear(c_rgb + c_depth, 3 * e, bias=i == 0, device=w.device, dtype=w.dtype)
-            stage.weight = nn.Parameter(w, requires_grad=False)
-            self.stages.append(stage)
+            f_rgb, f_depth, t = w_rgb[:, cols], w_depth[:, cols], w_trunk[:, cols]
+            heads = torch.block_diag(f_rgb @ a_rgb.weight, f_depth @ a_depth.weight)
+            trunk = torch.cat([t @ a_rgb.weight, t @ a_depth.weight], dim=1)
+            weights.append(torch.cat([heads, trunk]))  # [3E, C_rgb + C_depth]
+            bias += torch.cat([f_rgb @ a_rgb.bias, f_depth @ a_depth.bias, t @ (a_rgb.bias + a_depth.bias)])
         # Every bias is constant over pixels (upsampling keeps constants), so stage 1 carries their sum.
-        self.stages[0].bias = nn.Parameter(bias, requires_grad=False)
-        like = rgb.linear_pred.weight
-        self.heads = nn.Conv2d(3 * e, 4 * k, 1, device=like.device, dtype=like.dtype)
-        w = self.heads.weight.detach().zero_().view(4 * k, 3 * e)
-        w[:k, :e] = rgb.linear_pred.weight.detach().flatten(1)
-        w[k : 2 * k, e : 2 * e] = depth.linear_pred.weight.detach().flatten(1)
-        w[2 * k : 3 * k, 2 * e :] = head.drc.rgb.missing.weight.detach().flatten(1)
-        w[3 * k :, 2 * e :] = head.drc.depth.missing.weight.detach().flatten(1)
-        self.heads.bias = nn.Parameter(
-            torch.cat(
-                [
-                    m.bias.detach()
-                    for m in (
-                        rgb.linear_pred,
-                        depth.linear_pred,
-                        head.drc.rgb.missing,
-                        head.drc.depth.missing,
-                    )
-                ]
-            ),
-            requires_grad=False,
+        self.stages = nn.ModuleList(
+            _frozen_linear(w, bias if i == 0 else None) for i, w in enumerate(weights)
         )
-        self.refine_rgb, self.fuse_rgb = head.drc.rgb.refine, head.drc.rgb.fuse
-        self.refine_depth, self.fuse_depth = head.drc.depth.refine, head.drc.depth.fuse
+        # The 1×1 convs after the ReLU as one Linear over pixels: [3E] -> [P_rgb, P_depth, M_rgb, M_depth].
+        preds = (rgb.linear_pred, depth.linear_pred, drc.rgb.missing, drc.depth.missing)
+        p_rgb, p_depth, m_rgb, m_depth = (m.weight.flatten(1) for m in preds)
+        w = torch.block_diag(p_rgb, p_depth, torch.cat([m_rgb, m_depth]))
+        self.heads = _frozen_linear(w, torch.cat([m.bias for m in preds]))
+        self.refine_rgb, self.fuse_rgb = drc.rgb.refine, drc.rgb.fuse
+        self.refine_depth, self.fuse_depth = drc.depth.refine, drc.depth.fuse
         self.embed_dim, self.num_classes = e, k
         self.train(False)
 
@@ -283,7 +265,8 @@ class FusedDecoderHead(nn.Module):
                 y = F.interpolate(y, size=size, mode="bilinear", align_corners=False)
             z = y if z is None else z.add_(y)  # in place: z is this forward's own (stage 1) output
         act = F.relu_(z)
-        p_rgb, p_depth, m_rgb, m_depth = self.heads(act).split(self.num_classes, dim=1)
+        out = self.heads(act.permute(0, 2, 3, 1)).permute(0, 3, 1, 2)
+        p_rgb, p_depth, m_rgb, m_depth = out.split(self.num_classes, dim=1)
         e = self.embed_dim
         comp_rgb, comp_depth = m_rgb + self.refine_rgb(m_rgb), m_depth + self.refine_depth(m_depth)
         return {
