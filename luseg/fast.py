@@ -416,8 +416,8 @@ def make_fast(
     first sample is used to find and check the BatchNorm folds, the whole batch to pick the memory
     format and to compile. `dtype`: "auto" (bf16 where native, see `native_bf16`, else fp32), "bf16" or
     "fp32". `channels_last`: True, False or "auto" (time both, keep the faster). `fold=False` keeps the
-    BatchNorms; `inference_forms=False` keeps modules that offer an inference form; `compile=True` adds torch.compile (its first-call time is `report.compile_s`). `model`
-    itself is not changed.
+    BatchNorms; `inference_forms=False` keeps the modules that offer an inference form; `compile=True`
+    adds torch.compile (its first-call time is `report.compile_s`). `model` itself is not changed.
     """
     device = next(model.parameters()).device
     if dtype == "auto":
@@ -492,7 +492,8 @@ def _rewrite_checked(
         _undo(net, saved, swapped)
         net.float()
         report.notes.append(
-            f"BatchNorm folding skipped: the float64 check failed to run ({str(err).splitlines()[0]})"
+            f"BatchNorm folding and inference forms skipped: the float64 check failed to run "
+            f"({str(err).splitlines()[0]})"
         )
         return
     report.fold_rel_err = _rel_err(after, before)
