@@ -47,6 +47,7 @@ from luseg.losses import lovasz_softmax, nt_xent
 from luseg.models.registry import register_model
 from luseg.nn.blocks import UpBlock, check_input_size, conv3x3
 from luseg.nn.resnet import attach_encoder, build_resnet, encode, out_channels
+from luseg.nn.weights import read_state_dict
 
 STEM_SKIP_WIDTH = 128  # the stem skip conv 64→128 and the width after up-block 2 (spec luseg.md §1.5)
 TEACHER_MISSING = (
@@ -173,26 +174,6 @@ class LusegDepth(_SingleModalityNet):
     """Depth-only ablation network: the Stage I structure on a 1-channel depth encoder; Lovász loss."""
 
     modality = "depth"
-
-
-def read_state_dict(path: str | Path, what: str) -> dict[str, Tensor]:
-    """A model state_dict from a file: a plain state_dict, or a checkpoint dict holding one under
-    `model` / `state_dict`; a DDP `module.` prefix is stripped. Loaded with weights_only=True."""
-    path = Path(path)
-    if not path.is_file():
-        raise LusegError(f"{path}: {what} not found")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:
-        raise LusegError(f"{path}: cannot read {what} ({type(err).__name__}: {err})") from None
-    for key in ("model", "state_dict"):
-        if isinstance(state, dict) and isinstance(state.get(key), dict):
-            state = state[key]
-    if not isinstance(state, dict) or not all(isinstance(v, Tensor) for v in state.values()):
-        raise LusegError(f"{path}: {what} is not a state_dict of tensors")
-    if state and all(k.startswith("module.") for k in state):
-        state = {k.removeprefix("module."): v for k, v in state.items()}
-    return state
 
 
 def load_teacher(path: str | Path, encoder_depth: int, num_classes: int) -> LusegRGB:

@@ -24,15 +24,15 @@ one by one (`build_mit("b0", embed_dims=[...])`).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 
-import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
 from luseg.errors import LusegError
+from luseg.nn.weights import load_exact, read_state_dict
 
 
 @dataclass(frozen=True)
@@ -220,44 +220,19 @@ def _init_weights(m: nn.Module) -> None:
             nn.init.zeros_(m.bias)
 
 
-def read_state_dict(path: str | Path, what: str) -> dict[str, Tensor]:
-    """A local checkpoint's tensors; unwraps a top-level "model" / "state_dict" entry. LusegError if missing."""
-    path = Path(path)
-    if not path.is_file():
-        raise LusegError(f"{path}: pretrained {what} weights file not found")
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many types for a corrupt / foreign file
-        raise LusegError(f"{path}: cannot read pretrained {what} weights ({type(err).__name__})") from None
-    for key in ("model", "state_dict", "model_state_dict"):
-        if isinstance(state, Mapping) and isinstance(state.get(key), Mapping):
-            state = state[key]
-    if not isinstance(state, Mapping) or not all(isinstance(v, Tensor) for v in state.values()):
-        raise LusegError(f"{path}: not a state_dict of tensors")
-    return dict(state)
-
-
 def load_mit_weights(model: MixTransformer, path: str | Path) -> None:
     """Load a SegFormer `mit_bX.pth`: every encoder tensor must be present with its shape; `head.*` dropped.
 
     A 1-channel stem loaded from a 3-channel checkpoint takes the channel mean (as DESIGN §3.4 for ResNet).
     """
-    state = {k: v for k, v in read_state_dict(path, "MiT").items() if not k.startswith("head.")}
+    state = {
+        k: v for k, v in read_state_dict(path, "pretrained MiT weights").items() if not k.startswith("head.")
+    }
     own = model.state_dict()
     stem = "patch_embed1.proj.weight"
     if stem in state and state[stem].shape[1] == 3 and own[stem].shape[1] == 1:
         state[stem] = state[stem].mean(dim=1, keepdim=True)
-    missing = sorted(set(own) - set(state))
-    extra = sorted(set(state) - set(own))
-    bad = [k for k in own if k in state and state[k].shape != own[k].shape]
-    if missing or extra or bad:
-        detail = (
-            (missing and f"missing {missing[:3]}")
-            or (extra and f"unexpected {extra[:3]}")
-            or f"shape {bad[:3]}"
-        )
-        raise LusegError(f"{path}: does not match the MiT variant ({detail})")
-    model.load_state_dict(state)
+    load_exact(model, state, path, "MiT variant")
 
 
 def mit_config(variant: str, **overrides: Sequence[int] | int) -> MitConfig:

@@ -22,6 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from luseg.errors import LusegError
+from luseg.nn.weights import read_state_dict
 
 # Block type and blocks per stage, as in torchvision (He et al. 2016, table 1).
 BLOCK_COUNTS: dict[int, tuple[str, tuple[int, int, int, int]]] = {
@@ -209,14 +210,7 @@ def load_checkpoint(model: ResNet, path: str | Path) -> None:
         raise LusegError(
             f"{path}: pretrained ResNet weights not found (set model.pretrained to a local file)"
         )
-    try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # a torn or foreign file: one readable line
-        raise LusegError(f"{path}: cannot read checkpoint ({type(err).__name__}: {err})") from None
-    if isinstance(state, dict) and isinstance(state.get("state_dict"), dict):
-        state = state["state_dict"]
-    if not isinstance(state, dict):
-        raise LusegError(f"{path}: expected a state_dict (mapping of tensors), got {type(state).__name__}")
+    state = read_state_dict(path, "ResNet checkpoint")
     if model.fc is None:
         state = {k: v for k, v in state.items() if not k.startswith("fc.")}
     stem = state.get("conv1.weight")

@@ -30,7 +30,8 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from luseg.errors import LusegError
-from luseg.nn.mit import DropPath, read_state_dict
+from luseg.nn.mit import DropPath
+from luseg.nn.weights import load_exact, read_state_dict
 
 PATCH = 16
 
@@ -180,7 +181,11 @@ class VisionTransformer(nn.Module):
 
 def load_vit_weights(model: VisionTransformer, path: str | Path) -> None:
     """Load a timm-format ViT state_dict (keys of spec §3.10); `norm.*` / `head.*` dropped, pos-embed resampled."""
-    state = {k: v for k, v in read_state_dict(path, "ViT").items() if not k.startswith(("norm.", "head."))}
+    state = {
+        k: v
+        for k, v in read_state_dict(path, "pretrained ViT weights").items()
+        if not k.startswith(("norm.", "head."))
+    }
     # A model built with fewer blocks (`depth=`) takes the checkpoint's first blocks.
     depth = len(model.blocks)
     state = {
@@ -197,18 +202,7 @@ def load_vit_weights(model: VisionTransformer, path: str | Path) -> None:
         if side * side + 1 != pos.shape[1]:
             raise LusegError(f"{path}: position embedding of shape {tuple(pos.shape)} is not a square grid")
         state["pos_embed"] = resample_pos_embed(pos, (side, side), model.grid)
-    own = model.state_dict()
-    missing = sorted(set(own) - set(state))
-    extra = sorted(set(state) - set(own))
-    bad = [k for k in own if k in state and state[k].shape != own[k].shape]
-    if missing or extra or bad:
-        detail = (
-            (missing and f"missing {missing[:3]}")
-            or (extra and f"unexpected {extra[:3]}")
-            or f"shape {bad[:3]}"
-        )
-        raise LusegError(f"{path}: does not match the ViT variant ({detail})")
-    model.load_state_dict(state)
+    load_exact(model, state, path, "ViT variant")
 
 
 def build_vit(
