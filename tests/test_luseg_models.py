@@ -3,9 +3,9 @@ the contrastive partner switch, the frozen teacher, and a tiny overfit."""
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
+from conftest import synthetic_frames
 from torch.utils.flop_counter import FlopCounterMode
 
 from luseg.errors import LusegError
@@ -308,28 +308,6 @@ def test_input_size_and_batch_errors():
 
 
 # --- a tiny overfit ----------------------------------------------------------------------------------
-
-
-def synthetic_frames(n: int = 12, size: int = 64, seed: int = 0) -> dict[str, torch.Tensor]:
-    """Structured lunar-like frames: noisy regolith with a depth ramp, dark craters (class 1) that dip
-    in depth and bright rocks (class 2) that stick out."""
-    g = np.random.default_rng(seed)
-    yy, xx = np.mgrid[0:size, 0:size]
-    rgb = np.empty((n, 3, size, size), np.float32)
-    depth = np.empty((n, 1, size, size), np.float32)
-    label = np.zeros((n, size, size), np.int64)
-    for i in range(n):
-        grey = 0.45 + 0.08 * g.standard_normal((size, size))
-        d = 0.3 + 0.7 * yy[::-1] / size
-        for cls in (1, 1, 2, 2):
-            cy, cx, r = g.integers(10, size - 10), g.integers(10, size - 10), g.integers(5, 10)
-            disc = (yy - cy) ** 2 + (xx - cx) ** 2 < r * r
-            label[i][disc] = cls
-            grey[disc] += -0.3 if cls == 1 else 0.35
-            d = np.where(disc, d + (0.15 if cls == 1 else -0.15), d)
-        rgb[i] = np.clip(grey, 0, 1)[None]
-        depth[i, 0] = d / d.max()
-    return {"rgb": torch.from_numpy(rgb), "depth": torch.from_numpy(depth), "label": torch.from_numpy(label)}
 
 
 def obstacle_miou(pred: torch.Tensor, label: torch.Tensor) -> float:
