@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from conftest import synthetic_frames
+from conftest import overfit, synthetic_frames
 from torch.utils.flop_counter import FlopCounterMode
 
 from baselines.inconseg import OUTPUT_NAMES, downsample_labels, residual_target
@@ -174,25 +174,4 @@ def test_overfits_a_dozen_frames():
     torch.manual_seed(0)
     data = synthetic_frames()
     model = build_model({"name": "inconseg", "encoder_depth": 18, "logits_bn_relu": False})
-    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
-    g = torch.Generator().manual_seed(0)
-    model.train()
-    for _ in range(60):
-        idx = torch.randperm(12, generator=g)[:4]
-        b = {k: v[idx] for k, v in data.items()}
-        loss = model.loss(model(b), b)
-        opt.zero_grad()
-        loss["total"].backward()
-        opt.step()
-    for m in model.modules():
-        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
-            m.reset_running_stats()
-            m.momentum = None  # cumulative average over the frames below
-    with torch.no_grad():
-        for i in range(0, 12, 4):
-            model({k: v[i : i + 4] for k, v in data.items()})
-        model.eval()
-        pred = model(data)["logits"].argmax(1)
-    y = data["label"]
-    ious = [((pred == c) & (y == c)).sum().item() / ((pred == c) | (y == c)).sum().item() for c in (1, 2)]
-    assert sum(ious) / 2 > 0.7  # chance (uniform guess) ≈ 0.06, all-background 0
+    assert overfit(model, data, steps=60, lr=3e-3) > 0.7  # chance (uniform guess) ≈ 0.06, all-background 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from conftest import synthetic_frames
+from conftest import overfit, synthetic_frames
 from torch.utils.flop_counter import FlopCounterMode
 
 from luseg.errors import LusegError
@@ -308,42 +308,6 @@ def test_input_size_and_batch_errors():
 
 
 # --- a tiny overfit ----------------------------------------------------------------------------------
-
-
-def obstacle_miou(pred: torch.Tensor, label: torch.Tensor) -> float:
-    ious = []
-    for c in (1, 2):
-        inter = ((pred == c) & (label == c)).sum().item()
-        union = ((pred == c) | (label == c)).sum().item()
-        ious.append(inter / union)
-    return sum(ious) / 2
-
-
-def overfit(model: torch.nn.Module, data: dict, steps: int, lr: float) -> float:
-    """Adam on random batches of 4 of the frames; then the obstacle mIoU on those frames in eval mode,
-    with BN statistics recomputed over them (after a few dozen fast-moving steps, the momentum-0.1
-    running averages still lag behind the weights)."""
-    opt = torch.optim.Adam(model.parameters(), lr=lr)
-    g = torch.Generator().manual_seed(0)
-    n = len(data["label"])
-    model.train()
-    for _ in range(steps):
-        idx = torch.randperm(n, generator=g)[:4]
-        b = {k: v[idx] for k, v in data.items()}
-        loss = model.loss(model(b), b)
-        opt.zero_grad()
-        loss["total"].backward()
-        opt.step()
-    for m in model.modules():
-        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
-            m.reset_running_stats()
-            m.momentum = None  # cumulative average
-    with torch.no_grad():
-        for i in range(0, n, 4):
-            model({k: v[i : i + 4] for k, v in data.items()})
-        model.eval()
-        pred = model(data)["logits"].argmax(1)
-    return obstacle_miou(pred, data["label"])
 
 
 @pytest.mark.slow
