@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
+from torch import nn
 
 
 @pytest.fixture(autouse=True)
@@ -109,3 +111,20 @@ def overfit(model: torch.nn.Module, data: dict, steps: int, lr: float) -> float:
         model.eval()
         pred = model(data)["logits"].argmax(1)
     return obstacle_miou(pred, data["label"])
+
+
+class TinyRGBD(nn.Module):
+    """RGB-D in, 3-class logits out: one 3x3 conv, ReLU, 1x1 head; cross-entropy. Tests register it under
+    their own names (a second name for the same class is allowed) to train real runs in seconds."""
+
+    def __init__(self, width: int = 4, num_classes: int = 3) -> None:
+        super().__init__()
+        self.stem = nn.Conv2d(4, width, 3, padding=1)
+        self.head = nn.Conv2d(width, num_classes, 1)
+
+    def forward(self, batch):
+        return {"logits": self.head(F.relu(self.stem(torch.cat([batch["rgb"], batch["depth"]], 1))))}
+
+    def loss(self, outputs, batch):
+        ce = F.cross_entropy(outputs["logits"].float(), batch["label"], ignore_index=255)
+        return {"total": ce, "ce": ce}

@@ -15,9 +15,7 @@ from argparse import Namespace
 from pathlib import Path
 
 import pytest
-import torch
-import torch.nn.functional as F
-from torch import nn
+from conftest import TinyRGBD
 
 from luseg.config import EXPERIMENTS, resolve
 from luseg.ddp_check import write_toy_dataset
@@ -32,18 +30,7 @@ SWEEPS = EXPERIMENTS / "sweeps"
 # --- tiny models -------------------------------------------------------------------------------------
 
 
-class SweepTiny(nn.Module):
-    def __init__(self, width: int = 4, num_classes: int = 3) -> None:
-        super().__init__()
-        self.stem = nn.Conv2d(4, width, 3, padding=1)
-        self.head = nn.Conv2d(width, num_classes, 1)
-
-    def forward(self, batch):
-        return {"logits": self.head(F.relu(self.stem(torch.cat([batch["rgb"], batch["depth"]], 1))))}
-
-    def loss(self, outputs, batch):
-        ce = F.cross_entropy(outputs["logits"], batch["label"], ignore_index=255)
-        return {"total": ce, "ce": ce}
+SweepTiny = TinyRGBD
 
 
 class SweepStudent(SweepTiny):

@@ -17,10 +17,9 @@ import numpy as np
 import pytest
 import rerun as rr
 import torch
-import torch.nn.functional as F
 import yaml
+from conftest import TinyRGBD
 from rerun.chunk import RrdReader
-from torch import nn
 
 import luseg.cli
 from luseg import CLASS_COLORS
@@ -302,20 +301,7 @@ def test_find_and_select_runs(tmp_path, capsys):
 # --- end to end: train two tiny models, view their sweep --------------------------------------------
 
 
-class VizTiny(nn.Module):
-    """RGB-D in, 3-class logits out: one 3x3 conv, ReLU, 1x1 head; cross-entropy."""
-
-    def __init__(self, width: int = 4, num_classes: int = 3) -> None:
-        super().__init__()
-        self.stem = nn.Conv2d(4, width, 3, padding=1)
-        self.head = nn.Conv2d(width, num_classes, 1)
-
-    def forward(self, batch):
-        return {"logits": self.head(F.relu(self.stem(torch.cat([batch["rgb"], batch["depth"]], 1))))}
-
-    def loss(self, outputs, batch):
-        ce = F.cross_entropy(outputs["logits"].float(), batch["label"], ignore_index=255)
-        return {"total": ce, "ce": ce}
+VizTiny = TinyRGBD
 
 
 try:
