@@ -49,6 +49,7 @@ from torch import Tensor, nn
 
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
+from luseg.losses import cross_entropy
 from luseg.models.registry import register_model
 from luseg.nn.vit import PATCH, VisionTransformer, build_vit, default_hooks
 
@@ -292,7 +293,7 @@ class CLFT(nn.Module):
         return {"logits": self.intermediates(batch)["logits"]}
 
     def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
-        ce = F.cross_entropy(
+        ce = cross_entropy(
             outputs["logits"], batch["label"], weight=self.class_weights, ignore_index=IGNORE_INDEX
         )
         return {"ce": ce, "total": ce}

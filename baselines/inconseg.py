@@ -37,10 +37,10 @@ from collections.abc import Mapping
 from typing import Any
 
 import torch
-import torch.nn.functional as F
 from torch import Tensor, nn
 
 from luseg import IGNORE_INDEX, NUM_CLASSES
+from luseg.losses import cross_entropy
 from luseg.models.registry import register_model
 from luseg.nn.blocks import UpBlock, check_input_size, conv3x3
 from luseg.nn.resnet import attach_encoder, build_resnet, encode, out_channels
@@ -148,7 +148,7 @@ class InconSeg(nn.Module):
         y = batch["label"]
 
         def ce(logits: Tensor, target: Tensor) -> Tensor:
-            return F.cross_entropy(logits.float(), target, ignore_index=self.ignore_index)
+            return cross_entropy(logits.float(), target, ignore_index=self.ignore_index)
 
         terms = {"ce_depth": ce(outputs["logits_depth"], y), "ce_final": ce(outputs["logits"], y)}
         for n, factor in ((1, 1), (2, 2), (3, 4)):

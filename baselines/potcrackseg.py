@@ -42,6 +42,7 @@ from torch import Tensor, nn
 
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
+from luseg.losses import cross_entropy
 from luseg.models.registry import register_model
 from luseg.nn.mit import MixTransformer, build_mit, linear_drop_path_rates, mit_config
 
@@ -344,11 +345,11 @@ class PotCrackSeg(nn.Module):
         """Spec §2.5 with ignore_index 255: total = aux_weight · (four 1/4-scale terms) + CE(Final, y)."""
         label = batch["label"]
         y4 = downsample_label(label, outputs["p_rgb"].shape[-2:])
-        terms = {"main": F.cross_entropy(outputs["logits"], label, ignore_index=IGNORE_INDEX)}
+        terms = {"main": cross_entropy(outputs["logits"], label, ignore_index=IGNORE_INDEX)}
         for x in ("rgb", "depth"):
             p, comp = outputs[f"p_{x}"], outputs[f"comp_{x}"]
-            terms[f"p_{x}"] = F.cross_entropy(p, y4, ignore_index=IGNORE_INDEX)
-            terms[f"comp_{x}"] = F.cross_entropy(comp, complement_target(p, y4), ignore_index=IGNORE_INDEX)
+            terms[f"p_{x}"] = cross_entropy(p, y4, ignore_index=IGNORE_INDEX)
+            terms[f"comp_{x}"] = cross_entropy(comp, complement_target(p, y4), ignore_index=IGNORE_INDEX)
         aux = terms["p_rgb"] + terms["comp_rgb"] + terms["p_depth"] + terms["comp_depth"]
         terms["aux"] = aux
         terms["total"] = self.aux_weight * aux + terms["main"]

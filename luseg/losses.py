@@ -5,6 +5,8 @@
   here without the reference defects listed there (string identity tests, the one-valid-pixel squeeze, a
   hard-coded ignore label).
 - ``nt_xent``: the contrastive term of LuSeg Stage II (specs/luseg.md §2.3).
+- ``cross_entropy``: the baselines' pixel cross-entropy, which is 0 rather than NaN on a batch with no
+  labelled pixel (identical to ``F.cross_entropy`` whenever one pixel is labelled).
 """
 
 from __future__ import annotations
@@ -16,7 +18,23 @@ import torch.nn.functional as F
 
 from luseg import IGNORE_INDEX
 
-__all__ = ["lovasz_grad", "lovasz_softmax", "nt_xent"]
+__all__ = ["cross_entropy", "lovasz_grad", "lovasz_softmax", "nt_xent"]
+
+
+def cross_entropy(
+    logits: torch.Tensor,
+    target: torch.Tensor,
+    weight: torch.Tensor | None = None,
+    ignore_index: int = IGNORE_INDEX,
+) -> torch.Tensor:
+    """Mean pixel cross-entropy over the pixels whose label is not `ignore_index` (`F.cross_entropy`).
+
+    Where no pixel is labelled, `F.cross_entropy` divides 0 by 0 and the trainer would stop on a NaN
+    loss; here the loss is then 0, still connected to `logits` so backward gives zero gradients.
+    """
+    if not bool((target != ignore_index).any()):
+        return logits.sum() * 0.0
+    return F.cross_entropy(logits, target, weight=weight, ignore_index=ignore_index)
 
 
 def lovasz_grad(gt_sorted: torch.Tensor) -> torch.Tensor:

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 
-from luseg.losses import lovasz_softmax, nt_xent
+from luseg.losses import cross_entropy, lovasz_softmax, nt_xent
 from luseg.metrics import ConfusionMatrix
 
 IGNORE = 255
@@ -277,3 +278,18 @@ def test_nt_xent_gradient_and_errors():
         nt_xent(torch.ones(2, 3), torch.ones(2, 4))
     with pytest.raises(ValueError, match="temperature"):
         nt_xent(torch.ones(2, 3), torch.ones(2, 3), temperature=0.0)
+
+
+def test_cross_entropy_equals_torch_and_is_zero_without_labels():
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(2, 3, 5, 6, generator=g, requires_grad=True)
+    target = torch.randint(0, 3, (2, 5, 6), generator=g)
+    target[0, :2] = 255
+    weight = torch.tensor([1.0, 4.0, 10.0])
+    for w in (None, weight):
+        ref = F.cross_entropy(logits, target, weight=w, ignore_index=255)
+        assert torch.equal(cross_entropy(logits, target, weight=w), ref)
+    empty = cross_entropy(logits, torch.full_like(target, 255), weight=weight)
+    assert empty.item() == 0.0
+    empty.backward()
+    assert logits.grad is not None and logits.grad.abs().sum() == 0

@@ -60,3 +60,15 @@ def test_forward_backward_on_simulator_frames(name, tmp_path):
     grads = [p.grad for p in model.parameters() if p.requires_grad]
     assert any(g is not None and g.abs().sum() > 0 for g in grads)
     assert param_count(model) == SMOKE_PARAMS[name]
+
+
+@pytest.mark.parametrize("name", sorted(SMOKE_PARAMS))
+def test_a_batch_without_labelled_pixels_gives_a_finite_loss(name, tmp_path):
+    """A crop of sky or an unlabelled frame (every pixel 255) must not stop training on a NaN loss."""
+    data = LunarSeg(simulator_frames(4, (64, 96)), "all")
+    batch = collate([data[0], data[1]])
+    batch["label"] = torch.full_like(batch["label"], 255)
+    model = smoke_model(name, tmp_path).train()
+    losses = model.loss(model(batch), batch)
+    assert all(torch.isfinite(v) for v in losses.values()), {k: float(v) for k, v in losses.items()}
+    losses["total"].backward()
