@@ -49,7 +49,7 @@ from torch import Tensor, nn
 
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
-from luseg.losses import cross_entropy
+from luseg.losses import segmentation_loss
 from luseg.models.registry import register_model
 from luseg.nn.vit import PATCH, VisionTransformer, build_vit, default_hooks
 
@@ -203,8 +203,10 @@ class CLFT(nn.Module):
         resample_dim: int = 256,
         img_size: int | Sequence[int] = 384,
         pretrained: str | None = None,
+        lovasz_weight: float = 0.0,
     ) -> None:
         super().__init__()
+        self.lovasz_weight = float(lovasz_weight)  # project switch (issue 11): + Lovász on the logits
         if depth_input not in DEPTH_NORMS:
             raise LusegError(f"clft: depth_input must be one of {list(DEPTH_NORMS)} (got {depth_input!r})")
         if rgb_norm not in RGB_NORMS:
@@ -293,7 +295,9 @@ class CLFT(nn.Module):
         return {"logits": self.intermediates(batch)["logits"]}
 
     def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
-        ce = cross_entropy(
-            outputs["logits"], batch["label"], weight=self.class_weights, ignore_index=IGNORE_INDEX
-        )
-        return {"ce": ce, "total": ce}
+        terms = segmentation_loss(
+            outputs["logits"], batch["label"], lovasz_weight=self.lovasz_weight, ce_weight=1.0,
+            class_weights=None if self.class_weights is None else self.class_weights.tolist(),
+            ignore_index=IGNORE_INDEX,
+        )  # fmt: skip
+        return {"total": terms.pop("seg"), **terms}

@@ -40,7 +40,8 @@ import torch
 from torch import Tensor, nn
 
 from luseg import IGNORE_INDEX, NUM_CLASSES
-from luseg.losses import cross_entropy
+from luseg.errors import LusegError
+from luseg.losses import cross_entropy, segmentation_loss
 from luseg.models.registry import register_model
 from luseg.nn.blocks import UpBlock, check_input_size, conv3x3
 from luseg.nn.resnet import attach_encoder, build_resnet, encode, out_channels
@@ -98,26 +99,40 @@ class InconSeg(nn.Module):
         pretrained: str | None = None,
         logits_bn_relu: bool = True,
         ignore_index: int = IGNORE_INDEX,
+        stem_skip_width: int | None = None,
+        encoder_width: float = 1.0,
+        upsample_init: str = "default",
+        lovasz_weight: float = 0.0,
+        class_weights: list[float] | None = None,
     ) -> None:
         super().__init__()
+        # Project switches (issue 11; defaults = reference): the stem skip / stage-2 width (128 at every
+        # depth in the reference), a ResNet width multiplier (encoder_width < 1: no pretrained file), ICNR init of the stride-2 transposed convs, and a Lovász term and class
+        # weights on the final map's CE (the reference's plain CE lets rare rocks vanish).
+        stem = stem_skip_width or STEM_SKIP_WIDTH
+        if upsample_init not in ("default", "icnr"):
+            raise LusegError(f"inconseg: upsample_init must be 'default' or 'icnr', got {upsample_init!r}")
+        if class_weights is not None and len(class_weights) != num_classes:
+            raise LusegError(f"inconseg: class_weights needs {num_classes} values, got {class_weights}")
+        self.lovasz_weight = float(lovasz_weight)
+        self.class_weights = None if class_weights is None else [float(w) for w in class_weights]
         self.encoder_depth = encoder_depth
         self.num_classes = num_classes
         self.ignore_index = ignore_index
         self.pretrained_from: dict[str, str | None] = {}
-        c = out_channels(encoder_depth)
-        ins = (c[4], c[3], c[2], c[1], STEM_SKIP_WIDTH)
-        outs = (c[3], c[2], c[1], STEM_SKIP_WIDTH, num_classes)
+        c = out_channels(encoder_depth, encoder_width)
+        ins = (c[4], c[3], c[2], c[1], stem)
+        outs = (c[3], c[2], c[1], stem, num_classes)
         for mod in ("depth", "rgb"):  # the reference runs the depth stream first
-            resnet = build_resnet(encoder_depth, 3 if mod == "rgb" else 1, pretrained)
+            resnet = build_resnet(encoder_depth, 3 if mod == "rgb" else 1, pretrained, encoder_width)
             attach_encoder(self, f"encoder_{mod}", resnet)
             self.pretrained_from[f"encoder_{mod}"] = resnet.pretrained_from
-            self.add_module(f"skip_tranform_{mod}", conv3x3(c[0], STEM_SKIP_WIDTH))
+            self.add_module(f"skip_tranform_{mod}", conv3x3(c[0], stem))
             for stage, cin, cout in zip((5, 4, 3, 2, 1), ins, outs):
-                self.add_module(
-                    f"deconv{stage}_{mod}", UpBlock(cin, cout, bn_relu_out=logits_bn_relu or stage != 1)
-                )
+                block = UpBlock(cin, cout, logits_bn_relu or stage != 1, icnr=upsample_init == "icnr")
+                self.add_module(f"deconv{stage}_{mod}", block)
         self.fusion3 = ResidualGuidedFusion(c[1], num_classes)
-        self.fusion2 = ResidualGuidedFusion(STEM_SKIP_WIDTH, num_classes)
+        self.fusion2 = ResidualGuidedFusion(stem, num_classes)
         self.fusion1 = ResidualGuidedFusion(num_classes, num_classes)
 
     def _decoder_stage(self, mod: str, stage: int, x: Tensor, taps: list[Tensor]) -> Tensor:
@@ -150,7 +165,13 @@ class InconSeg(nn.Module):
         def ce(logits: Tensor, target: Tensor) -> Tensor:
             return cross_entropy(logits.float(), target, ignore_index=self.ignore_index)
 
-        terms = {"ce_depth": ce(outputs["logits_depth"], y), "ce_final": ce(outputs["logits"], y)}
+        final = segmentation_loss(
+            outputs["logits"], y, lovasz_weight=self.lovasz_weight, ce_weight=1.0,
+            class_weights=self.class_weights, ignore_index=self.ignore_index,
+        )  # fmt: skip
+        terms = {"ce_depth": ce(outputs["logits_depth"], y), "ce_final": final["ce"]}
+        if "lovasz" in final:
+            terms["lovasz_final"] = self.lovasz_weight * final["lovasz"]
         for n, factor in ((1, 1), (2, 2), (3, 4)):
             yn = downsample_labels(y, factor)
             pre = outputs[f"pre{n}"]

@@ -42,7 +42,7 @@ from torch import Tensor, nn
 
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
-from luseg.losses import cross_entropy
+from luseg.losses import cross_entropy, segmentation_loss
 from luseg.models.registry import register_model
 from luseg.nn.mit import MixTransformer, build_mit, linear_drop_path_rates, mit_config
 
@@ -299,8 +299,16 @@ class PotCrackSeg(nn.Module):
         bn_momentum: float = 0.1,
         rgb_norm: str = "none",
         mit: Mapping[str, Any] | None = None,
+        lovasz_weight: float = 0.0,
+        class_weights: Sequence[float] | None = None,
     ) -> None:
         super().__init__()
+        # Project switches (issue 11; defaults = reference): a Lovász term and class weights on the
+        # main CE term (plain CE lets the rare rock class vanish on a short budget).
+        if class_weights is not None and len(class_weights) != num_classes:
+            raise LusegError(f"potcrackseg: class_weights needs {num_classes} values, got {class_weights}")
+        self.lovasz_weight = float(lovasz_weight)
+        self.class_weights = None if class_weights is None else [float(w) for w in class_weights]
         if rgb_norm not in ("none", "imagenet"):
             raise LusegError(f"potcrackseg: rgb_norm must be 'none' or 'imagenet' (got {rgb_norm!r})")
         self.encoder_rgb = self._encoder(backbone, mit, drop_path_rate, drop_path_quirk, "rgb", pretrained)
@@ -345,7 +353,11 @@ class PotCrackSeg(nn.Module):
         """Spec §2.5 with ignore_index 255: total = aux_weight · (four 1/4-scale terms) + CE(Final, y)."""
         label = batch["label"]
         y4 = downsample_label(label, outputs["p_rgb"].shape[-2:])
-        terms = {"main": cross_entropy(outputs["logits"], label, ignore_index=IGNORE_INDEX)}
+        main = segmentation_loss(
+            outputs["logits"], label, lovasz_weight=self.lovasz_weight, ce_weight=1.0,
+            class_weights=self.class_weights, ignore_index=IGNORE_INDEX,
+        )  # fmt: skip
+        terms = {"main": main["seg"]}
         for x in ("rgb", "depth"):
             p, comp = outputs[f"p_{x}"], outputs[f"comp_{x}"]
             terms[f"p_{x}"] = cross_entropy(p, y4, ignore_index=IGNORE_INDEX)

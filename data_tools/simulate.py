@@ -101,18 +101,21 @@ def simulate(
     if fpt < 1:
         raise LusegError(f"--frames-per-terrain must be >= 1, got {fpt}")
     plans = planning.build_plan(frames, families, defaults["mix"], defaults["splits"], fpt, split)
+    splits = planning.assign_splits(plans, defaults["splits"], seed)
+    scene_of = {n: p.family for p in plans for n in p.names}
     root = Path(out)
-    writer.prepare_out(root, overwrite)
+    # The manifest (every file this run writes) goes down before the first frame, so --overwrite can
+    # later replace exactly this dataset, even an interrupted one (data_tools.writer).
+    planned = [*writer.frame_files(scene_of), *writer.index_files(splits, scene_of), "simulate.json"]
+    writer.prepare_out(root, overwrite, planned)
     jobs = [TerrainJob(p.index, p.family, p.names, int(seed), params[p.family]) for p in plans]
     t0 = time.perf_counter()
     try:
         results = _run_jobs(jobs, str(root), workers, progress, on_tick)
     except BaseException:
-        writer.remove_temporaries(root)
+        writer.remove_temporaries(root, planned)
         raise
     seconds = time.perf_counter() - t0
-    splits = planning.assign_splits(plans, defaults["splits"], seed)
-    scene_of = {n: p.family for p in plans for n in p.names}
     writer.write_index(root, splits, scene_of)
     summary = _summary(results, plans, splits, families)
     record = {
@@ -122,7 +125,7 @@ def simulate(
         "size": list(size) if size else None,
         "seed": int(seed),
         "split": split,
-        "clearance_m": clearance,
+        "clearance_m": _effective_clearance(params),  # what the labels used: --clearance-m or the presets'
         "frames_per_terrain": fpt,
         "terrains": len(plans),
         "config": str(config) if config else None,
@@ -145,6 +148,12 @@ def simulate(
         "workers": workers,
         "cpu_stages": stages,
     }
+
+
+def _effective_clearance(params: dict[str, dict]) -> float | dict[str, float]:
+    """The obstacle clearance the labels were made with: one value, or one per family if they differ."""
+    values = {fam: float(p["labels"]["clearance_m"]) for fam, p in params.items()}
+    return next(iter(values.values())) if len(set(values.values())) == 1 else values
 
 
 def _run_jobs(jobs: list[TerrainJob], out: str, workers: int, progress: bool, on_tick) -> list[dict]:
@@ -249,5 +258,6 @@ def register(commands) -> None:
     p.add_argument("--clearance-m", type=float, default=None, help="obstacle height/depth threshold (0.10)")
     p.add_argument("--config", default=None, help="scene-preset YAML merged over data_tools/scenes.yaml")
     p.add_argument("--frames-per-terrain", type=int, default=None, help="trajectory length in frames (64)")
-    p.add_argument("--overwrite", action="store_true", help="replace the dataset in a non-empty --out")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the dataset an earlier `luseg simulate` wrote in --out (only the files it wrote)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -4,6 +4,11 @@ split files, `scenes.csv`, per-scene split files.
 Every file is encoded in memory and written to a temporary name in the same folder, then renamed
 (`os.replace` is atomic), so an interrupted run leaves whole files or none. PNG compression is fixed so the same
 arrays always give the same bytes.
+
+Before the first frame, `simulate-manifest.json` lists every file the run is about to write. It is what makes
+a folder "a dataset this simulator wrote": `--overwrite` removes exactly the files it lists (and their
+temporaries), a non-empty folder without one is refused, and nothing else in the folder is ever removed or
+replaced (a planned file that already exists and is not listed stops the run before it starts).
 """
 
 from __future__ import annotations
@@ -17,6 +22,9 @@ import cv2
 import numpy as np
 
 from luseg.errors import LusegError
+
+MANIFEST = "simulate-manifest.json"
+MANIFEST_SCHEMA = "luseg.simulate-manifest/1"
 
 SUBDIRS = ("image", "depth", "label", "meta")
 SPLITS = ("train", "validation", "test")
@@ -49,41 +57,95 @@ def encode_png(img: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def prepare_out(out: Path, overwrite: bool) -> None:
-    """Create the layout folders; refuse a non-empty folder unless `overwrite` (then clear our own files)."""
+def frame_files(names: Iterable[str]) -> list[str]:
+    """The files `write_frame` writes for `names`, relative to the dataset root."""
+    return [f"{sub}/{n}.{'json' if sub == 'meta' else 'png'}" for n in names for sub in SUBDIRS]
+
+
+def index_files(splits: dict[str, list[str]], scene_of: dict[str, str]) -> list[str]:
+    """The files `write_index` writes: split files, per-scene split files, scenes.csv."""
+    scenes = sorted(set(scene_of.values()))
+    out = []
+    for split in SPLITS:
+        out.append(f"{split}.txt")
+        names = set(splits.get(split, []))
+        out += [f"{split}_{scene}.txt" for scene in scenes if any(scene_of[n] == scene for n in names)]
+    return [*out, "scenes.csv"]
+
+
+def read_manifest(out: Path) -> list[str] | None:
+    """The relative paths the manifest in `out` lists (None without one); each must stay inside `out`."""
+    path = out / MANIFEST
+    if not path.is_file():
+        return None
+    try:  # (json, not luseg.runs: the frame writers run in worker processes that need no torch)
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise LusegError(f"{path}: unreadable simulator manifest ({err})") from None
+    files = data.get("files") if isinstance(data, dict) else None
+    if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
+        raise LusegError(f"{path}: not a simulator manifest (expected {{files: [relative paths]}})")
+    for rel in files:
+        p = Path(rel)
+        if not rel or p.is_absolute() or ".." in p.parts or rel == MANIFEST:
+            raise LusegError(f"{path}: lists {rel!r}, which is not a file inside the dataset folder")
+    return files
+
+
+def write_manifest(out: Path, files: list[str]) -> None:
+    record = {"schema": MANIFEST_SCHEMA, "files": files}
+    atomic_write(out / MANIFEST, (json.dumps(record, indent=0) + "\n").encode())
+
+
+def prepare_out(out: Path, overwrite: bool, planned: list[str] = ()) -> None:
+    """Make `out` ready for a dataset of the `planned` files and write its manifest (module docstring).
+
+    An empty or new folder is used as it is. A folder holding a manifest is replaced with `overwrite`:
+    the files it lists are removed, nothing else. Any other non-empty folder is refused.
+    """
     if out.exists() and not out.is_dir():
         raise LusegError(f"{out}: exists and is not a folder")
+    old = read_manifest(out) if out.is_dir() else None
     if out.is_dir() and any(out.iterdir()):
+        if old is None:
+            raise LusegError(
+                f"{out}: folder is not empty and holds no dataset written by `luseg simulate` (no {MANIFEST}); "
+                "--overwrite replaces only such a dataset: choose an empty or new folder"
+            )
         if not overwrite:
-            raise LusegError(f"{out}: folder is not empty (pass --overwrite to replace its dataset)")
-        clear_dataset(out)
+            raise LusegError(f"{out}: holds a simulated dataset (pass --overwrite to replace it)")
+    ours = set(old or ())
+    clash = next((rel for rel in planned if rel not in ours and (out / rel).exists()), None)
+    if clash is not None:
+        raise LusegError(f"{out / clash}: exists and was not written by `luseg simulate`; not replacing it")
+    if old is not None:
+        clear_dataset(out, old)
     for sub in SUBDIRS:
         (out / sub).mkdir(parents=True, exist_ok=True)
+    write_manifest(out, list(planned))
 
 
-def clear_dataset(out: Path) -> None:
-    """Remove files of a previous dataset in `out` (our layout only; anything else is left alone)."""
-    for sub, ext in (("image", ".png"), ("depth", ".png"), ("label", ".png"), ("meta", ".json")):
-        d = out / sub
-        if d.is_dir():
-            for f in d.iterdir():
-                if f.is_file() and (f.suffix == ext or TMP_MARK in f.name):
-                    f.unlink()
-    for f in out.iterdir():
-        if f.is_file() and (
-            f.name in ("scenes.csv", "simulate.json", "stats.png")
-            or (f.suffix == ".txt" and f.stem.split("_")[0] in SPLITS)
-        ):
-            f.unlink()
+def clear_dataset(out: Path, files: list[str]) -> None:
+    """Remove the listed files of a previous dataset in `out`, their temporaries, then the manifest."""
+    for rel in files:
+        p = out / rel
+        if p.is_file() or p.is_symlink():
+            p.unlink()
+    remove_temporaries(out, files)
+    (out / MANIFEST).unlink(missing_ok=True)
 
 
-def remove_temporaries(out: Path) -> None:
-    """Delete half-written temporary files (after an interrupted run)."""
-    for sub in SUBDIRS:
-        d = out / sub
-        if d.is_dir():
-            for f in d.glob(f".*{TMP_MARK}*"):
-                f.unlink(missing_ok=True)
+def remove_temporaries(out: Path, files: Iterable[str]) -> None:
+    """Delete the half-written temporaries of the listed files (after an interrupted run)."""
+    by_folder: dict[Path, set[str]] = {}
+    for rel in files:
+        p = out / rel
+        by_folder.setdefault(p.parent, set()).add(p.name)
+    for folder, names in by_folder.items():
+        if folder.is_dir():
+            for f in folder.glob(f".*{TMP_MARK}*"):
+                if f.name[1:].split(TMP_MARK)[0] in names:
+                    f.unlink(missing_ok=True)
 
 
 def write_frame(
@@ -104,7 +166,7 @@ def write_lines(path: Path, lines: Iterable[str]) -> None:
 
 
 def write_index(out: Path, splits: dict[str, list[str]], scene_of: dict[str, str]) -> None:
-    """Split files, per-scene split files and scenes.csv; written after every frame exists."""
+    """Split files, per-scene split files and scenes.csv (`index_files`); written after every frame exists."""
     scenes = sorted(set(scene_of.values()))
     for split in SPLITS:
         names = sorted(splits.get(split, []))

@@ -21,6 +21,7 @@ PROVIDERS = (
     "luseg.evaluate",
     "luseg.params",
     "luseg.predict",
+    "luseg.import_weights",
     "luseg.sweep",
     "luseg.report",
     "luseg.bench",

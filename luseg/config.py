@@ -5,6 +5,7 @@ Resolution order (later wins), DESIGN §3.7:
   2. the recipe the model YAML names under `recipes: {<recipe>: <file>}` (optimizer, schedule, epochs,
      loss weights, augmentation; `reference` follows each paper's code);
   3. `experiments/profiles/<profile>.yaml` (`smoke` / `cpu` / `paper`: image size, dataset size, epochs);
+     a profile's `recipe:` key names the recipe used when none is given (cpu: the `cpu` recipes);
   4. the model YAML's `profiles: {<profile>: {...}}` block (e.g. a smaller backbone for `cpu`);
   5. `--set key.sub=value` overrides (values parsed as YAML).
 Keys may be dotted (`model.encoder_depth: 18`) anywhere. The resolved dict is what a run stores in
@@ -87,14 +88,20 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
     return out
 
 
+def profile_recipe(profile: str, experiments: Path = EXPERIMENTS) -> str:
+    """The recipe a profile trains with when none is named: its `recipe:` key, else `reference`."""
+    path = experiments / "profiles" / f"{profile}.yaml"
+    return str((load_yaml(path) if path.is_file() else {}).get("recipe") or "reference")
+
+
 def resolve(
     model: str,
     profile: str = "cpu",
-    recipe: str = "reference",
+    recipe: str | None = None,
     overrides: Mapping[str, Any] | None = None,
     experiments: Path = EXPERIMENTS,
 ) -> dict[str, Any]:
-    """The fully resolved config of one run of `model` under `profile` with `recipe`."""
+    """The fully resolved config of one run of `model` under `profile` with `recipe` (None: the profile's)."""
     model_file = experiments / "models" / f"{model}.yaml"
     if not model_file.exists():
         known = sorted(p.stem for p in (experiments / "models").glob("*.yaml"))
@@ -102,11 +109,17 @@ def resolve(
     spec = load_yaml(model_file)
     recipes = spec.pop("recipes", {}) or {}
     per_profile = spec.pop("profiles", {}) or {}
+    profile_file = experiments / "profiles" / f"{profile}.yaml"
+    if not profile_file.is_file():
+        known = sorted(p.stem for p in (experiments / "profiles").glob("*.yaml"))
+        raise LusegError(f"no profile {profile!r} ({profile_file}; known: {', '.join(known) or 'none'})")
+    profile_cfg = load_yaml(profile_file)
+    recipe = recipe or str(profile_cfg.get("recipe") or "reference")
+    profile_cfg.pop("recipe", None)
     if recipe not in recipes:
         raise LusegError(f"{model_file}: no recipe {recipe!r} (has: {', '.join(recipes) or 'none'})")
-    profile_file = experiments / "profiles" / f"{profile}.yaml"
     cfg = merge(spec, load_yaml(experiments / recipes[recipe]))
-    cfg = merge(cfg, load_yaml(profile_file))
+    cfg = merge(cfg, profile_cfg)
     cfg = merge(cfg, per_profile.get(profile, {}) or {})
     cfg = merge(cfg, overrides or {})
     cfg.update(profile=profile, recipe=recipe, model_config=model)

@@ -9,8 +9,10 @@ counted exactly once, and the per-rank confusion matrices are summed / gathered.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -18,7 +20,9 @@ import numpy as np
 import torch
 import torch.distributed as dist
 
+from luseg.errors import LusegError
 from luseg.metrics import SplitCounts
+from luseg.runs import Run
 
 
 @dataclass(frozen=True)
@@ -42,6 +46,9 @@ class Dist:
 
 def pick_device(requested: str | None = None, local_rank: int = 0) -> torch.device:
     """`requested` ("cpu", "cuda", "cuda:1") or, by default, this rank's GPU when there is one."""
+    from luseg.config_check import check_device
+
+    check_device(requested)  # one line for `cuda` on a CPU-only torch, `tpu`, a missing GPU index
     if requested and requested != "auto":
         return torch.device(requested)
     if torch.cuda.is_available():
@@ -83,6 +90,25 @@ def broadcast_object(d: Dist, obj: Any) -> Any:
     box = [obj]
     dist.broadcast_object_list(box, src=0)
     return box[0]
+
+
+@contextlib.contextmanager
+def own_run(d: Dist, run: Run) -> Iterator[None]:
+    """Rank 0 holds the run folder's lock (luseg.runs.run_lock) for the block. If another process
+    holds it, every rank raises the one-line error (RunBusy on rank 0) before anything is written."""
+    with contextlib.ExitStack() as stack:
+        error: LusegError | None = None
+        if d.main:
+            try:
+                stack.enter_context(run.lock())
+            except LusegError as err:
+                error = err
+        message = broadcast_object(d, None if error is None else str(error))
+        if error is not None:
+            raise error
+        if message is not None:
+            raise LusegError(message)
+        yield
 
 
 def all_gather(d: Dist, obj: Any) -> list[Any]:

@@ -26,8 +26,9 @@ from torch.utils.data import Dataset, Subset
 
 from luseg import CLASS_NAMES, IGNORE_INDEX, NUM_CLASSES
 from luseg.config import merge
+from luseg.config_check import INT1, check_value
 from luseg.data import build_dataset, make_loader
-from luseg.distributed import Dist, eval_indices, reduce_counts
+from luseg.distributed import Dist, eval_indices, own_run, reduce_counts
 from luseg.errors import LusegError
 from luseg.metrics import SplitCounts, absent_classes
 from luseg.models.registry import build_model
@@ -194,8 +195,17 @@ def evaluate_run(
     other than fp32: eval/<split>_<precision>.json). Returns the record."""
     from luseg.distributed import pick_device
 
+    if batch_size is not None:
+        check_value("--batch-size", batch_size, INT1)
     dist = dist or Dist(device=pick_device(device))
     run = Run(run_dir)
+    if not run.config.is_file():
+        run.read_config()  # the usual one-line "not a run folder" (and no folder made by the lock)
+    with own_run(dist, run):  # one writer per run folder; a refusal writes nothing
+        return _evaluate(run, split, checkpoint, precision, data_root, dist, batch_size)
+
+
+def _evaluate(run: Run, split, checkpoint, precision, data_root, dist: Dist, batch_size) -> dict[str, Any]:
     model, cfg, ckpt = load_run_model(run, checkpoint, dist.device)
     data_cfg = merge(cfg["data"], {"root": data_root}) if data_root else cfg["data"]
     dataset = build_dataset(data_cfg, split, train=False, seed=int(cfg.get("seed", 0)))

@@ -18,7 +18,7 @@ import torch.nn.functional as F
 
 from luseg import IGNORE_INDEX
 
-__all__ = ["cross_entropy", "lovasz_grad", "lovasz_softmax", "nt_xent"]
+__all__ = ["cross_entropy", "lovasz_grad", "lovasz_softmax", "nt_xent", "segmentation_loss"]
 
 
 def cross_entropy(
@@ -160,3 +160,34 @@ def nt_xent(anchors: torch.Tensor, candidates: torch.Tensor, temperature: float 
     logits = logits - logits.max(dim=1, keepdim=True).values.detach()
     targets = torch.arange(a.shape[0], device=a.device)
     return F.cross_entropy(logits, targets)
+
+
+def segmentation_loss(
+    logits: torch.Tensor,
+    target: torch.Tensor,
+    *,
+    lovasz_weight: float,
+    ce_weight: float,
+    class_weights: Sequence[float] | None = None,
+    ignore_index: int = IGNORE_INDEX,
+    lovasz_classes: str | Sequence[int] = "present",
+    lovasz_per_image: bool = False,
+) -> dict[str, torch.Tensor]:
+    """{"seg": lovasz_weight · Lovász + ce_weight · CE(class_weights), and each term that is on}.
+
+    The loss composition switch of every method (issue 11): LuSeg's reference is Lovász alone (1, 0),
+    the baselines' is plain CE (0, 1). Terms with weight 0 are not computed.
+    """
+    terms: dict[str, torch.Tensor] = {}
+    seg = logits.new_zeros((), dtype=torch.float32)
+    if lovasz_weight:
+        probs = F.softmax(logits.float(), dim=1)
+        terms["lovasz"] = lovasz_softmax(
+            probs, target, classes=lovasz_classes, per_image=lovasz_per_image, ignore_index=ignore_index
+        )
+        seg = seg + lovasz_weight * terms["lovasz"]
+    if ce_weight:
+        weight = None if class_weights is None else logits.new_tensor(list(class_weights)).float()
+        terms["ce"] = cross_entropy(logits.float(), target, weight=weight, ignore_index=ignore_index)
+        seg = seg + ce_weight * terms["ce"]
+    return {"seg": seg, **terms}

@@ -501,3 +501,58 @@ def bootstrap_miou(
         "n_boot": int(n_boot),
         "n_images": int(n),
     }
+
+
+def terrain_of(name: str) -> str:
+    """The terrain (trajectory) an image belongs to: LunarSeg-sim names are `<SCENE>_t<terrain>_f<frame>`;
+    any other name is its own group, so real datasets fall back to resampling images."""
+    stem, sep, frame = name.rpartition("_f")
+    return stem if sep and frame.isdigit() and "_t" in stem else name
+
+
+def group_sums(per_image_matrices: Any, names: Sequence[str]) -> tuple[np.ndarray, list[str]]:
+    """Per-terrain matrices [G, C, C] (sums of each terrain's images) and the terrain keys, in first-seen order."""
+    m = np.asarray(per_image_matrices, dtype=np.int64)
+    keys = [terrain_of(n) for n in names]
+    order = list(dict.fromkeys(keys))
+    index = {k: i for i, k in enumerate(order)}
+    out = np.zeros((len(order), *m.shape[1:]), np.int64)
+    np.add.at(out, [index[k] for k in keys], m)
+    return out, order
+
+
+def paired_bootstrap_difference(
+    pairs: Sequence[tuple[Any, Any]],
+    n_boot: int = 1000,
+    seed: int = 0,
+    ci: float = 0.95,
+    *,
+    classes: Iterable[int] = (1, 2),
+) -> dict[str, float]:
+    """Mean over pairs of mIoU(a) − mIoU(b), with a percentile bootstrap that resamples the shared groups.
+
+    `pairs` holds (a, b) per seed, each [G, C, C] over the same G groups (terrains) in the same order; a
+    resample draws G groups with replacement once and applies it to every pair, so the interval
+    reflects which terrains the test split happens to hold, paired across the two rows (seed-to-seed
+    variation is in the per-seed differences, reported beside it)."""
+    classes = list(classes)
+    a = np.stack([np.asarray(x, np.int64) for x, _ in pairs])  # [S, G, C, C]
+    b = np.stack([np.asarray(y, np.int64) for _, y in pairs])
+    s, g, c = a.shape[0], a.shape[1], a.shape[2]
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, g, size=(n_boot, g))
+    counts = np.stack([np.bincount(row, minlength=g) for row in idx])  # [n_boot, G]
+    diffs = np.zeros(n_boot)
+    per_seed = []
+    for k in range(s):
+        ma = (counts @ a[k].reshape(g, c * c)).reshape(n_boot, c, c)
+        mb = (counts @ b[k].reshape(g, c * c)).reshape(n_boot, c, c)
+        diffs += (_miou_of(ma, classes, "nanmean") - _miou_of(mb, classes, "nanmean")) / s
+        per_seed.append(
+            float(_miou_of(a[k].sum(0), classes, "nanmean") - _miou_of(b[k].sum(0), classes, "nanmean"))
+        )
+    finite = diffs[~np.isnan(diffs)]
+    alpha = (1.0 - ci) / 2.0
+    low, high = np.quantile(finite, [alpha, 1.0 - alpha]) if finite.size else (np.nan, np.nan)
+    return {"point": float(np.mean(per_seed)), "low": float(low), "high": float(high),
+            "per_seed": per_seed, "n_groups": int(g), "n_boot": int(n_boot)}  # fmt: skip

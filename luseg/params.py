@@ -19,6 +19,7 @@ import torch
 from torch import nn
 
 from luseg.config import parse_overrides, resolve
+from luseg.config_check import check_config
 from luseg.errors import LusegError
 from luseg.models.registry import build_model
 
@@ -68,6 +69,7 @@ def report(name: str, profile: str, recipe: str, model: nn.Module) -> str:
 
 def run(args: argparse.Namespace) -> int:
     cfg = resolve(args.model, args.profile, args.recipe, parse_overrides(args.set or []))
+    check_config(cfg)
     model_cfg = cfg.get("model")
     if not isinstance(model_cfg, Mapping) or "name" not in model_cfg:
         raise LusegError(f"experiments/models/{args.model}.yaml: no model: {{name: ...}} section")
@@ -82,4 +84,5 @@ def register(commands: Any) -> None:
     p.add_argument(
         "--recipe", default="reference", help="recipe name from the model YAML (default: reference)"
     )
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="config override (repeatable)")
+    p.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                   help="config overrides (several per flag, and the flag repeatable, as for train)")  # fmt: skip

@@ -14,9 +14,10 @@ Conventions (stated in every table's header):
 - metrics are dataset-level: one confusion matrix summed over the test images; mAcc / mIoU / mF1 are the
   nanmean over the two obstacle classes (negative, positive; luseg.md §5.3, §11.5);
 - several seeds: mean ± sample standard deviation (n − 1) over the seeds' values;
-- mIoU 95 % interval: percentile bootstrap over test images (`luseg.metrics.bootstrap_miou`, 1000
-  resamples, seed 0), each image's counts summed over the row's seeds (pooled), so the interval is that
-  of the seed-pooled mIoU;
+- mIoU 95 % interval: percentile bootstrap over test terrains (frames of one trajectory resampled
+  together; `luseg.metrics.bootstrap_miou` on per-terrain sums, 1000 resamples, seed 0), each image's
+  counts summed over the row's seeds (pooled), so the interval is that of the seed-pooled mIoU;
+- ablation: the CDFM effect mIoU(λ = 1) − mIoU(λ = 0), paired by seed, with a paired terrain bootstrap;
 - model selection: best validation mIoU (`checkpoints/best.pt`), as each eval/test.json records.
 
 Output is byte-stable: a project-owned Markdown writer with fixed float formats, rows in manifest
@@ -40,10 +41,18 @@ from typing import Any
 import numpy as np
 
 from luseg.atomic import atomic_write
-from luseg.config import config_hash
+from luseg.config import config_hash, profile_recipe
+from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
 from luseg.errors import LusegError
-from luseg.metrics import SplitCounts, bootstrap_miou, compute_metrics
-from luseg.runs import Run, read_json, semantic_config
+from luseg.metrics import (
+    SplitCounts,
+    bootstrap_miou,
+    compute_metrics,
+    group_sums,
+    paired_bootstrap_difference,
+    terrain_of,
+)
+from luseg.runs import Run, imported_label, read_json, semantic_config
 
 TABLES = ("main", "per_scene", "npo", "ablation", "runtime")
 TITLES = {
@@ -236,9 +245,10 @@ class Collection:
         manifest = self.manifests.get(table)
         if table == "per_scene" and manifest is None:
             manifest = self.manifests.get("main")
-        if manifest is not None:
-            return self._manifest_rows(manifest), manifest
         folder = "main" if table == "per_scene" else table
+        if manifest is not None:  # imported checkpoints in the folder join the sweep's rows
+            imported = [r for r in self._folder_rows(self.root / folder) if imported_label(r.config or {})]
+            return self._manifest_rows(manifest) + imported, manifest
         return self._folder_rows(self.root / folder), None
 
     def _manifest_rows(self, manifest: Mapping[str, Any]) -> list[Row]:
@@ -277,6 +287,8 @@ class Collection:
 
 
 def _fallback_label(cfg: Mapping[str, Any]) -> str:
+    if imported := imported_label(cfg):  # a published checkpoint (luseg import-weights)
+        return imported
     name = str(cfg.get("model_config") or (cfg.get("model") or {}).get("name"))
     label = DEFAULT_LABELS.get(name, name)
     model = cfg.get("model") or {}
@@ -284,7 +296,7 @@ def _fallback_label(cfg: Mapping[str, Any]) -> str:
         label += " (λ = 0)"
     if name == "luseg" and model.get("contrast_source") == "rgb":
         label += " (contrast source rgb)"
-    if cfg.get("recipe") not in (None, "reference"):
+    if cfg.get("recipe") not in (None, "reference", profile_recipe(str(cfg.get("profile") or "cpu"))):
         label += f" [{cfg['recipe']}]"
     return label
 
@@ -322,8 +334,9 @@ def csv_num(value: float, scale: float = 100.0) -> str:
     return "" if value is None or not math.isfinite(value) else f"{scale * value:.4f}"
 
 
-def pooled_images(runs: Sequence[RunInfo]) -> np.ndarray | None:
-    """Per-image matrices [N, C, C], each image's counts summed over the runs (None without images)."""
+def pooled_images(runs: Sequence[RunInfo]) -> tuple[list[str], np.ndarray] | None:
+    """(image names, per-image matrices [N, C, C]), each image's counts summed over the runs (None
+    without per-image counts)."""
     mats: dict[str, np.ndarray] = {}
     for run in runs:
         counts = run.counts
@@ -331,15 +344,77 @@ def pooled_images(runs: Sequence[RunInfo]) -> np.ndarray | None:
             return None
         for name, matrix in zip(counts.image_names, counts.images, strict=True):
             mats[name] = mats[name] + matrix if name in mats else matrix.astype(np.int64).copy()
-    return np.stack(list(mats.values())) if mats else None
+    return (list(mats), np.stack(list(mats.values()))) if mats else None
 
 
 def miou_ci(runs: Sequence[RunInfo]) -> tuple[float, float]:
-    images = pooled_images(runs)
-    if images is None:
+    """The seed-pooled mIoU's interval, resampling terrains (a test split is a few correlated
+    trajectories; resampling single frames would treat neighbours 0.1 m apart as independent)."""
+    pooled = pooled_images(runs)
+    if pooled is None:
         return math.nan, math.nan
-    boot = bootstrap_miou(images, n_boot=N_BOOT, seed=BOOT_SEED)
+    groups, _ = group_sums(pooled[1], pooled[0])
+    boot = bootstrap_miou(groups, n_boot=N_BOOT, seed=BOOT_SEED)
     return boot["low"], boot["high"]
+
+
+def n_terrains(runs: Sequence[RunInfo]) -> tuple[int, bool]:
+    """(number of resampling groups, whether the names carry terrain tags)."""
+    pooled = pooled_images(runs)
+    if pooled is None:
+        return 0, False
+    names = pooled[0]
+    return len({terrain_of(n) for n in names}), any(terrain_of(n) != n for n in names)
+
+
+def _cdfm_rows(rows: Sequence[Row]) -> tuple[Row | None, Row | None]:
+    """The ablation's LuSeg row (λ > 0, contrast source depth) and its λ = 0 row."""
+
+    def model_cfg(row: Row) -> dict[str, Any]:
+        return (row.config or {}).get("model") or {}
+
+    lusegs = [r for r in rows if r.model == "luseg" and r.runs]
+    on = next((r for r in lusegs if model_cfg(r).get("contrastive_weight", 1.0) > 0
+               and model_cfg(r).get("contrast_source", "depth") == "depth"), None)  # fmt: skip
+    off = next((r for r in lusegs if model_cfg(r).get("contrastive_weight") == 0), None)
+    return on, off
+
+
+def cdfm_note(rows: Sequence[Row]) -> list[str]:
+    """The header line answering "does CDFM help here?": paired difference with its interval."""
+    on, off = _cdfm_rows(rows)
+    diff = cdfm_difference(on.runs, off.runs) if on and off else None
+    if diff is None:
+        return []
+    per_seed = ", ".join(f"{100 * d:+.2f}" for d in diff["per_seed"])
+    return [
+        f"- **CDFM effect** (mIoU of `{on.label}` − `{off.label}`, paired by seed and Stage I teacher, seeds "
+        f"{' '.join(map(str, diff['seeds']))}): **{100 * diff['point']:+.2f}** points, 95% CI "
+        f"{100 * diff['low']:+.2f} to {100 * diff['high']:+.2f} (paired bootstrap over {diff['n_groups']} test "
+        f"terrains or untagged images, {diff['n_boot']} resamples; per seed {per_seed}). The interval covers which terrains the "
+        "test split holds; the per-seed values show the training noise."
+    ]
+
+
+def cdfm_difference(with_cdfm: Sequence[RunInfo], without: Sequence[RunInfo]) -> dict[str, Any] | None:
+    """mIoU(λ = 1) − mIoU(λ = 0) over the seeds both rows have, paired by seed (same Stage I teacher),
+    with a terrain bootstrap interval (luseg.metrics.paired_bootstrap_difference)."""
+    by_seed = {r.seed: r for r in without}
+    pairs, seeds = [], []
+    for run in with_cdfm:
+        other = by_seed.get(run.seed)
+        if other is None or not run.counts.keep_images or not other.counts.keep_images:
+            continue
+        names = list(run.counts.image_names)
+        if list(other.counts.image_names) != names:
+            continue
+        a, _ = group_sums(run.counts.images, names)
+        b, _ = group_sums(other.counts.images, names)
+        pairs.append((a, b))
+        seeds.append(run.seed)
+    if not pairs:
+        return None
+    return {**paired_bootstrap_difference(pairs, n_boot=N_BOOT, seed=BOOT_SEED), "seeds": seeds}
 
 
 def markdown_table(
@@ -462,6 +537,43 @@ def dataset_line(manifest: Mapping[str, Any] | None, runs: Sequence[RunInfo]) ->
     )
 
 
+def _depth_text(data: Mapping[str, Any]) -> str:
+    mode = data.get("depth_mode") or "max"
+    if mode == "inverse":
+        return f"inverse (min(1, {data.get('near_m') or DEFAULT_NEAR_M:g} m / z), no depth = 0)"
+    if mode == "metric":
+        return f"metric (z / {data.get('max_range_m') or DEFAULT_MAX_RANGE_M:g} m, clipped)"
+    return "max (z / the image's maximum)"
+
+
+def label_clearance(root: str) -> float | None:
+    """The clearance (m) the simulator labelled a dataset with: simulate.json, else a frame's own record."""
+    folder = Path(root)
+    record = folder / "simulate.json"
+    try:
+        value = json.loads(record.read_text()).get("clearance_m") if record.is_file() else None
+        if value is None and (folder / "meta").is_dir():
+            first = next(iter(sorted((folder / "meta").glob("*.json"))), None)
+            value = json.loads(first.read_text())["labels"]["clearance_m"] if first else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return None if value is None else float(value)
+
+
+def inputs_line(runs: Sequence[RunInfo]) -> str:
+    """Depth encoding, input size and (simulated data) label clearance actually used by the runs."""
+    datas = [r.config.get("data") or {} for r in runs]
+    depth = sorted({_depth_text(d) for d in datas})
+    sizes = sorted({"x".join(map(str, d["size"])) for d in datas if d.get("size")})
+    clearances = sorted(
+        {c for d in datas if d.get("root") and (c := label_clearance(str(d["root"]))) is not None}
+    )
+    text = f"depth encoding {', '.join(depth) or 'n/a'}; input size {', '.join(sizes) or 'stored'} (HxW)"
+    if clearances:
+        text += f"; label clearance {', '.join(f'{c:.2f}' for c in clearances)} m (obstacles at least this high/deep)"
+    return text
+
+
 def _meta_at(root: str) -> tuple[dict[str, Any] | None, str | None]:
     from luseg.sweep import dataset_meta
 
@@ -500,6 +612,7 @@ def header_block(
         f"- Profile: {collection.profile}",
         f"- Dataset: {dataset_line(manifest, runs)}",
         f"- Test images: {_image_counts(runs)}",
+        f"- Inputs: {inputs_line(runs)}",
         f"- Seeds: {seed_text}",
         f"- Hardware (training): {hardware_line(r.env for r in runs)}",
         f"- Date: {date_line(runs, timestamp)}",
@@ -601,8 +714,15 @@ def metric_table(
         csv_rows.append([row.label, row.model or "", len(row.runs), " ".join(map(str, row.seeds)), *cs,
                          csv_num(low), csv_num(high), " ".join(r.run_id for r in row.runs),
                          *(extra_csv[i] if extra_csv else [])])  # fmt: skip
+    groups, tagged = max((n_terrains(row.runs) for row in rows if row.runs), default=(0, False))
+    unit = (
+        f"the test split's terrains ({groups} terrains; frames of one trajectory are resampled together, "
+        "since neighbouring frames are not independent"
+        if tagged
+        else f"test images ({groups} images; the names carry no terrain tag to group them by"
+    )
     ci_note = (
-        f"- mIoU 95% CI: percentile bootstrap over test images ({N_BOOT} resamples, seed {BOOT_SEED}); each image's "
+        f"- mIoU 95% CI: percentile bootstrap over {unit}; {N_BOOT} resamples, seed {BOOT_SEED}); each image's "
         "counts are summed over the row's seeds (pooled), so it is the interval of the seed-pooled mIoU."
     )
     return Table(
@@ -1032,6 +1152,7 @@ def build_tables(
                 "- Runtime: median latency of the `luseg bench` row with the row's model config and input size "
                 "(fp32, batch 1); the λ = 0 and contrast-source rows share LuSeg's inference network, hence its row."
             )
+            table.notes.extend(cdfm_note(collection.rows("ablation")[0]))
         tables[name] = table
     table = per_scene_table(collection, timestamp) or _no_runs("per_scene", collection)
     table.published = published_block("per_scene", [], METRICS)

@@ -11,13 +11,17 @@ what is trained (`NON_SEMANTIC`: where the data lives, loader worker counts, the
 teacher checkpoint's *path* — an automatic Stage I teacher is determined by the Stage II config, and an
 explicit `--teacher RUN` adds `teacher_run: <its run id>` — and run-control switches), so moving a
 dataset or a runs folder keeps the id, and the same grid point always maps to the same folder. The
-same semantic config is what a rerun must match (`Run.check_config`). Note: two datasets with the
+same semantic config is what a rerun must match (`Run.check_config`). One process at a time owns a
+run folder (`run_lock`: an flock on `<run>/.lock`, held while the run trains or evaluates); another
+writer is refused with one line ("run folder RUN is in use by PID N") before it changes anything.
+Note: two datasets with the
 same `data.dataset` name but different roots share ids; give them different sweep folders. Every file is written to a temporary name in the same folder, fsync'd and renamed, so
 a crash at any moment leaves the old file or the new one, never a torn one.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import math
@@ -27,17 +31,23 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
 import yaml
 
-from luseg.atomic import atomic_write
+from luseg.atomic import atomic_write, remove_stale_temporaries
 from luseg.config import config_hash, dump_yaml
 from luseg.errors import LusegError
 from luseg.hardware import cpu_name
+from luseg.nn.weights import load_error
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: run folders are not locked
+    fcntl = None
 
 # Dotted keys dropped before hashing and before comparing a rerun's config with the stored one.
 NON_SEMANTIC = (
@@ -57,9 +67,14 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     if not path.is_file():
         raise LusegError(f"{path}: checkpoint not found")
     try:
-        return torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as err:  # a torn or foreign file: say which file, keep the cause for debugging
-        raise LusegError(f"{path}: not a readable checkpoint ({type(err).__name__}: {err})") from err
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # a torn, foreign or unsafe file: one line naming the file
+        raise LusegError(f"{path}: {load_error(err)}") from None
+    if not isinstance(ckpt, dict):
+        raise LusegError(
+            f"{path}: not a luseg checkpoint (it holds a {type(ckpt).__name__}, expected a dict)"
+        )
+    return ckpt
 
 
 def _json_safe(obj: Any) -> Any:
@@ -108,6 +123,12 @@ def semantic_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
 def model_label(cfg: Mapping[str, Any]) -> str:
     model = cfg.get("model") or {}
     return str(cfg.get("model_config") or model.get("name") or "run")
+
+
+def imported_label(cfg: Mapping[str, Any]) -> str | None:
+    """The label `imported: <file>` of a run written by `luseg import-weights` (tables, viewer), else None."""
+    imported = cfg.get("imported") or {}
+    return f"imported: {imported['file']}" if isinstance(imported, Mapping) and imported.get("file") else None
 
 
 def run_id(cfg: Mapping[str, Any]) -> str:
@@ -164,6 +185,10 @@ class Run:
             raise LusegError(f"{self.config}: expected a mapping")
         return cfg
 
+    def lock(self, wait: bool = False) -> contextlib.AbstractContextManager[None]:
+        """This folder's exclusive lock (`run_lock`), held while the run trains or evaluates."""
+        return run_lock(self.path, wait)
+
     def write_config(self, cfg: Mapping[str, Any]) -> None:
         atomic_write(self.config, dump_yaml(cfg))
 
@@ -197,6 +222,82 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
             out += _diff(a.get(key), b.get(key), f"{prefix}{key}.")
         return out
     return [] if a == b else [prefix.rstrip(".")]
+
+
+# --- one owner per run folder ----------------------------------------------------------------------
+
+LOCK_FILE = ".lock"
+_HELD: dict[str, list[int]] = {}  # resolved run folder -> [fd, depth]: this process's locks
+
+
+class RunBusy(LusegError):
+    """Another process holds the run folder's lock (it is training or evaluating that run)."""
+
+    def __init__(self, path: Path, pid: int | None) -> None:
+        self.path, self.pid = Path(path), pid
+        super().__init__(f"run folder {path} is in use by PID {pid if pid else 'unknown'}")
+
+
+def _holder(fd: int) -> int | None:
+    """The PID the lock holder wrote into the lock file (it writes it right after taking the lock)."""
+    for _ in range(20):
+        text = os.pread(fd, 32, 0).decode(errors="replace").strip()
+        if text.isdigit():
+            return int(text)
+        time.sleep(0.01)
+    return None
+
+
+@contextlib.contextmanager
+def run_lock(path: str | Path, wait: bool = False) -> Iterator[None]:
+    """Hold the exclusive lock of run folder `path` (created if missing) for the block.
+
+    `flock` on `<run>/.lock`: the OS releases it when the process exits in any way (kill -9 included),
+    so a lock is never stale. Another holder: RunBusy ("run folder RUN is in use by PID N") and nothing
+    is changed, or with `wait` block until it is free. Re-entrant within one process (a Stage II run
+    trains its teacher while holding its own folder; an evaluation inside a training). On taking the
+    lock, the temporary files of atomic writes that a crash left behind are removed: only the owner
+    writes, so none of them can be in use. The lock file stays (removing it would let two processes
+    lock two different files).
+    """
+    folder = Path(path)
+    key = str(folder.resolve())
+    if key in _HELD or fcntl is None:
+        if key in _HELD:
+            _HELD[key][1] += 1
+        try:
+            yield
+        finally:
+            if key in _HELD:
+                _HELD[key][1] -= 1
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    fd = os.open(folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o666)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        pid = _holder(fd)
+        os.close(fd)
+        raise RunBusy(folder, pid) from None
+    except BaseException:
+        os.close(fd)
+        raise
+    _HELD[key] = [fd, 1]
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        for sub in (folder, folder / "checkpoints", folder / "eval"):
+            remove_stale_temporaries(sub)
+        yield
+    finally:
+        del _HELD[key]
+        os.close(fd)  # releases the lock
+
+
+def wait_for_run(path: str | Path) -> None:
+    """Block until no other process holds run folder `path` (returns at once when it is free)."""
+    with run_lock(path, wait=True):
+        pass
 
 
 # --- environment capture ---------------------------------------------------------------------------

@@ -19,6 +19,10 @@ the hash of the resolved config). The plan over all given files:
 - **Skip, resume, continue.** A run with DONE is skipped; a started one is resumed by the trainer (from
   checkpoints/last.pt); a failing run is reported and the sweep goes on; runs whose teacher failed are
   skipped; all failures are listed at the end and the exit code is 1.
+- **One process per run.** A run whose folder another process holds (another shard, or the same
+  shard launched twice: `luseg.runs.run_lock`) is skipped with a line naming that process, and the
+  sweep comes back to it at the end, waits until it is free, then finds it DONE or resumes it; so
+  two launches of the same sweep train every run once.
 - **Shards.** `--shard k/n` owns the plan items with index % n == k. A missing dependency (a Stage I
   teacher owned by another shard) is trained by every shard that needs it, so shards never wait for each
   other; the copies have one config and one run id, and merging the runs folders (`cp -r`, `rsync`)
@@ -51,8 +55,9 @@ from pathlib import Path
 from typing import Any
 
 from luseg.config import EXPERIMENTS, load_yaml, merge, parse_overrides, resolve
+from luseg.config_check import check_config
 from luseg.errors import LusegError
-from luseg.runs import Run, read_json, run_id, write_json
+from luseg.runs import Run, RunBusy, read_json, run_id, wait_for_run, write_json
 
 SCHEMA = "luseg.sweep/1"
 TABLES = ("main", "per_scene", "npo", "ablation", "runtime")
@@ -60,7 +65,7 @@ SWEEP_KEYS = {
     "name", "table", "description", "dataset", "seeds", "recipes", "set", "runs", "runs_from",
     "scenes", "models", "bench",
 }  # fmt: skip
-ROW_KEYS = {"label", "model", "recipe", "set"}
+ROW_KEYS = {"label", "model", "recipe", "set", "seeds"}
 DATASET_KEYS = {"name", "release", "layout", "description", "scenes", "profiles"}
 # Files in a dataset root that may hold the generator's dataset-level description (first found wins).
 # `luseg simulate` writes simulate.json (data_tools/simulate.py): deterministic, no timestamps.
@@ -78,6 +83,7 @@ class Row:
     model: str
     recipe: str | None
     set: dict[str, Any]
+    seeds: dict[str, list[int]] = field(default_factory=dict)  # per-profile seeds of this row only
 
 
 @dataclass
@@ -141,8 +147,9 @@ def load_sweep(path: str | Path) -> SweepSpec:
             raise _fail(path, f"seeds.{profile}: expected a non-empty list of integers")
         if len(set(values)) != len(values):
             raise _fail(path, f"seeds.{profile}: repeated seed")
-    recipes = data.get("recipes") or ["reference"]
-    if not isinstance(recipes, list) or not all(isinstance(r, str) for r in recipes):
+    # No `recipes:` = each profile's own recipe (cpu: the `cpu` recipes, else `reference`).
+    recipes = data.get("recipes") or [None]
+    if not isinstance(recipes, list) or not all(isinstance(r, str | None) for r in recipes):
         raise _fail(path, "recipes: expected a list of recipe names")
     rows = []
     for i, raw in enumerate(data.get("runs") or []):
@@ -154,9 +161,12 @@ def load_sweep(path: str | Path) -> SweepSpec:
                 path, f"runs[{i}]: unknown key(s) {', '.join(bad)} (known: {', '.join(sorted(ROW_KEYS))})"
             )
         label = str(raw.get("label") or raw["model"])
-        rows.append(
-            Row(label, str(raw["model"]), raw.get("recipe"), _mapping(raw.get("set"), path, f"runs[{i}].set"))
-        )
+        row_seeds = _mapping(raw.get("seeds"), path, f"runs[{i}].seeds")
+        for profile, values in row_seeds.items():
+            if not isinstance(values, list) or not values or not all(isinstance(s, int) for s in values):
+                raise _fail(path, f"runs[{i}].seeds.{profile}: expected a non-empty list of integers")
+        set_ = _mapping(raw.get("set"), path, f"runs[{i}].set")
+        rows.append(Row(label, str(raw["model"]), raw.get("recipe"), set_, row_seeds))
     labels = [r.label for r in rows]
     if len(set(labels)) != len(labels):
         raise _fail(path, "runs: two rows share a label (labels name table rows)")
@@ -337,8 +347,11 @@ def _entries(spec: SweepSpec, profile: str, args: Mapping[str, Any], experiments
     """(manifest rows with configs, dataset description, root) of a training sweep: seed × row × recipe."""
     dataset, data, root = _data_overrides(spec, profile, args, experiments)
     out = []
-    for seed in spec.seeds_for(profile):
+    seeds = list(dict.fromkeys([*spec.seeds_for(profile), *(s for r in spec.rows for s in r.seeds.get(profile, []))]))
+    for seed in seeds:
         for row in spec.rows:
+            if seed not in row.seeds.get(profile, spec.seeds_for(profile)):
+                continue
             recipes = [row.recipe] if row.recipe else spec.recipes
             for recipe in recipes:
                 overrides = merge({"data": data}, spec.set)
@@ -347,11 +360,12 @@ def _entries(spec: SweepSpec, profile: str, args: Mapping[str, Any], experiments
                 overrides = merge(overrides, args.get("overrides") or {})
                 try:
                     cfg = resolve(row.model, profile, recipe, overrides, experiments)
+                    check_config(cfg)  # every value checked before the sweep writes anything
                 except LusegError as err:
                     raise LusegError(f"{spec.path}: row {row.label!r}: {err}") from None
-                label = row.label if len(recipes) == 1 else f"{row.label} [{recipe}]"
+                label = row.label if len(recipes) == 1 else f"{row.label} [{cfg['recipe']}]"
                 out.append(
-                    {"label": label, "model": row.model, "recipe": recipe, "seed": seed, "config": cfg}
+                    {"label": label, "model": row.model, "recipe": cfg["recipe"], "seed": seed, "config": cfg}
                 )
     return out, dataset, root
 
@@ -646,6 +660,7 @@ def execute(
     experiments: Path = EXPERIMENTS,
     bench: BenchRunner | None = None,
     out=None,
+    skip_bench: bool = False,
 ) -> Outcome:
     """Run the shard's items in plan order (module docstring). Returns what happened to each."""
     from luseg.train import train
@@ -653,7 +668,7 @@ def execute(
     out = out or sys.stdout
     runs_root = Path(runs_root)
     bench = bench or _default_bench
-    selection = select_shard(plan, *shard)
+    selection = [(i, o) for i, o in select_shard(plan, *shard) if not (skip_bench and i.kind == "bench")]
     todo = [item for item, _ in selection if status(item, runs_root) != "done"]
     left = {item.run_id for item in todo}  # for the ETA: items still to train or bench
     check_data(plan, todo)
@@ -663,7 +678,16 @@ def execute(
     start = time.perf_counter()
     spent: list[float] = []
     total = len(selection)
-    for k, (item, owned) in enumerate(selection, 1):
+    queue = [(k, item, owned) for k, (item, owned) in enumerate(selection, 1)]
+    busy: list[tuple[int, Item, bool, Path]] = []  # held by another process: come back at the end
+    while queue or busy:
+        if not queue:
+            k, item, owned, held = busy.pop(0)
+            print(f"[{k}/{total}] {item.name}: waiting for {held} (in use by another process)",
+                  file=out, flush=True)  # fmt: skip
+            wait_for_run(held)
+            queue.append((k, item, owned))
+        k, item, owned = queue.pop(0)
         head = f"[{k}/{total}] {item.name} ({item.label}{'' if item.seed is None else f', seed {item.seed}'})"
         if not owned:
             head += " [dependency of this shard]"
@@ -703,6 +727,10 @@ def execute(
         except KeyboardInterrupt:
             print(f"{head}: interrupted", file=out, flush=True)
             raise
+        except RunBusy as err:  # another shard (or a second launch of this one) is on it
+            busy.append((k, item, owned, err.path))
+            print(f"{head}: skipped for now: {err}; coming back to it", file=out, flush=True)
+            continue
         except Exception as err:  # one run's failure must not stop the sweep
             failed.add(item.run_id)
             message = f"{type(err).__name__}: {err}" if not isinstance(err, LusegError) else str(err)
@@ -829,6 +857,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--experiments", type=Path, default=EXPERIMENTS, help="config folder (default: experiments/)"
     )
+    p.add_argument("--no-bench", action="store_true", help="train only: leave the benchmark items for later")
 
 
 def run_sweep(args: argparse.Namespace, out=None, bench: BenchRunner | None = None) -> int:
@@ -848,8 +877,9 @@ def run_sweep(args: argparse.Namespace, out=None, bench: BenchRunner | None = No
     for note in plan.notes:
         print(note, file=out)
     result = execute(
-        plan, args.runs_root, shard, device=args.device, experiments=args.experiments, bench=bench, out=out
-    )
+        plan, args.runs_root, shard, device=args.device, experiments=args.experiments, bench=bench, out=out,
+        skip_bench=getattr(args, "no_bench", False),
+    )  # fmt: skip
     return _summary(result, out)
 
 

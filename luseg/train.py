@@ -13,7 +13,10 @@ GradScaler, every rank's RNG streams, epoch and iteration; the data order and au
 functions of (seed, epoch), luseg.data.loader). Ctrl-C or SIGTERM mid-epoch discards the partial
 epoch and exits with code 130 and one line; a signal that arrives while an epoch is being saved waits
 until its files are on disk. On CPU with deterministic settings a resumed run ends bitwise equal to an
-uninterrupted one. `train.stop_after_epochs: k` stops cleanly after k epochs (for time-sliced jobs).
+uninterrupted one (at the same thread count: docs/reproducibility.md). `train.stop_after_epochs: k`
+stops cleanly after k epochs (for time-sliced jobs). The config is checked (luseg.config_check) and the
+run folder locked (luseg.runs.run_lock: a second trainer or evaluator is refused) before anything is
+written; a first attempt that fails before its first checkpoint leaves no files behind.
 
 Under torchrun (RANK set) the same code runs data-parallel (luseg.distributed): DDP, a
 DistributedSampler for training, sharded evaluation with summed counts, artefacts on rank 0 only.
@@ -46,6 +49,7 @@ from tqdm import tqdm
 from luseg import distributed
 from luseg.atomic import atomic_torch_save
 from luseg.config import EXPERIMENTS, merge, parse_overrides, resolve
+from luseg.config_check import check_config
 from luseg.data import build_dataset, make_loader, set_epoch
 from luseg.distributed import Dist
 from luseg.errors import LusegError
@@ -267,10 +271,8 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
         raise LusegError(f"train.precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
     if precision == "amp" and d.device.type != "cuda":
         raise LusegError("train.precision amp needs a CUDA device; use bf16 on CPU")
-    if cfg.get("threads"):
-        torch.set_num_threads(int(cfg["threads"]))
+    torch.set_num_threads(_threads(cfg, run, d))
     configure_determinism(bool(tcfg.get("deterministic", False)), d.device)
-    _write_start(run, d, cfg)
 
     seed_everything(seed)  # identical initial weights on every rank
     train_set = build_dataset(cfg["data"], "train", train=True, seed=seed)
@@ -298,6 +300,7 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
         "best_epoch": None,
         "run_id": run_id(cfg),
     }
+    _write_start(run, d, cfg)  # only once data, model and optimizer are built: a bad set-up writes nothing
     seed_everything(seed + d.rank)  # per-rank streams for anything random inside the model
     if run.last.is_file():
         resume(run, d, model, optimizer, scheduler, scaler, state)
@@ -347,10 +350,18 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
         _finish(cfg, run, d, model, ecfg, eval_precision, eval_bs, num_workers)
     except KeyboardInterrupt:
         bar.close()
+        if not run.last.is_file():  # a first attempt stopped in epoch 1 keeps nothing (_train)
+            raise TrainingInterrupted(
+                f"interrupted: in epoch 1/{epochs}, before the first checkpoint; "
+                "rerun the same command to start again"
+            ) from None
         raise TrainingInterrupted(
             f"interrupted: {run.last} holds the end of epoch {state['epoch']}/{epochs}; "
             "rerun the same command to resume"
         ) from None
+    except BaseException:
+        bar.close()  # so the error line that follows stands on its own line
+        raise
     return run.path
 
 
@@ -412,6 +423,28 @@ def _epoch_line(record: Mapping[str, Any], epochs: int) -> str:
         f"{' (best)' if record['best'] else ''}  {record['seconds']['train']:.1f}s "
         f"{record['images_per_s']:.1f} img/s"
     )
+
+
+def _threads(cfg: Mapping[str, Any], run: Run, d: Dist) -> int:
+    """The intra-op thread count of this run, always set explicitly (docs/reproducibility.md).
+
+    `torch.set_num_threads` is also what turns MKL's dynamic thread count off: without it, MKL may
+    run a GEMM on fewer threads when the machine is busy, which changes the summation order. A
+    resumed run keeps the count its env.json recorded unless the config sets `threads`; a different
+    count is warned about, since results are bit-exact only at the same count.
+    """
+    recorded = None
+    if d.main and run.env.is_file():
+        with contextlib.suppress(LusegError):
+            recorded = read_json(run.env).get("threads")
+    threads = int(cfg.get("threads") or recorded or torch.get_num_threads())
+    if recorded and recorded != threads:
+        print(
+            f"warning: {run.path} was started with {recorded} threads and continues with {threads} "
+            "(config threads): the result will not be bit-identical to an uninterrupted run",
+            file=sys.stderr,
+        )
+    return int(distributed.broadcast_object(d, threads))
 
 
 def _write_start(run: Run, d: Dist, cfg: Mapping[str, Any]) -> None:
@@ -516,7 +549,11 @@ def train(
     `teacher`: a finished Stage I run folder for a Stage II model; without it the matching Stage I run
     is trained (or reused) beside `out_dir`, configured by `stage1_config(cfg, teacher_overrides)`.
     `callback(info)` runs after every iteration (tests use it to interrupt). Returns the run folder.
+    Every config value is checked (luseg.config_check) before anything is written.
     """
+    check_config(cfg)
+    if teacher is None and needs_teacher(cfg):
+        check_config(stage1_config(cfg, teacher_overrides, experiments))
     d = distributed.setup(device)
     try:
         with _sigterm_as_interrupt():
@@ -547,6 +584,11 @@ def _sigterm_as_interrupt():
 def _train(cfg, run: Run, d: Dist, force, teacher, teacher_overrides, callback, experiments) -> Path:
     if teacher is not None:
         cfg = teacher_from_run(cfg, teacher)
+    with distributed.own_run(d, run):
+        return _train_owned(cfg, run, d, force, teacher_overrides, callback, experiments)
+
+
+def _train_owned(cfg, run: Run, d: Dist, force, teacher_overrides, callback, experiments) -> Path:
     if force:
         if d.main:
             _wipe(run)
@@ -566,7 +608,15 @@ def _train(cfg, run: Run, d: Dist, force, teacher, teacher_overrides, callback, 
         if not stage1_run.is_done():  # stopped early (stop_after_epochs): Stage II cannot start yet
             return run.path
         cfg = merge(cfg, {"model": {"teacher_checkpoint": str(stage1_run.best.resolve())}})
-    return _fit(cfg, run, d, callback)
+    fresh = not run.config.is_file()
+    try:
+        return _fit(cfg, run, d, callback)
+    except BaseException:
+        # A first attempt that failed (or was stopped) before its first checkpoint leaves nothing, so
+        # a corrected rerun is not refused as "a different config".
+        if fresh and d.main and not run.last.is_file():
+            _wipe(run)
+        raise
 
 
 # --- command line ----------------------------------------------------------------------------------
@@ -577,7 +627,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", default=None, help="dataset root (default: the profile's data.root)")
     p.add_argument("--out", required=True, type=Path, help="run folder (created; resumed if it exists)")
     p.add_argument("--profile", default="cpu", help="smoke | cpu | paper (default: cpu)")
-    p.add_argument("--recipe", default="reference", help="recipe name in the model YAML (default: reference)")
+    p.add_argument(
+        "--recipe",
+        default=None,
+        help="recipe name in the model YAML (default: the profile's, else reference)",
+    )
     p.add_argument("--teacher", default=None, type=Path, help="finished Stage I run folder (Stage II models)")
     p.add_argument("--set", dest="overrides", nargs="+", action="extend", default=[], metavar="KEY=VALUE")
     p.add_argument(

@@ -42,7 +42,7 @@ import numpy as np
 
 from luseg import CLASS_COLORS, CLASS_NAMES, IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
-from luseg.runs import Run, model_label, semantic_config
+from luseg.runs import Run, imported_label, model_label, semantic_config
 
 APP_ID = "luseg-view"  # tooling §1.1: alphanumerics, '_ - space [ ] :' only
 IGNORE_COLOR = (128, 128, 128)
@@ -529,7 +529,7 @@ def label_configs(cfgs: Sequence[Mapping[str, Any]]) -> list[str]:
     (`luseg` vs `luseg-λ0`); where the experiments folder cannot resolve it, every distinguishing key
     is shown. Seeds never distinguish (see `select_runs`).
     """
-    bases = [model_label(c) for c in cfgs]
+    bases = [imported_label(c) or model_label(c) for c in cfgs]
     labels = list(bases)
     views = [_label_view(c) for c in cfgs]
     for base in sorted(set(bases)):

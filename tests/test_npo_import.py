@@ -135,9 +135,11 @@ def test_rgb_is_byte_identical_and_splits(imported):
 
 def test_imported_dataset_passes_check_and_loads(imported):
     dst, _ = imported
-    assert (
-        check_dataset(dst, "npo").summary() == "ok: 7 samples (train 0, validation 0, test 7); scenes: none"
-    )
+    # Evaluation-only samples: the empty train/validation splits fail a full check (issue 15), the test
+    # split passes.
+    with pytest.raises(DatasetError, match=r"train\.txt: empty split"):
+        check_dataset(dst, "npo")
+    assert check_dataset(dst, "npo", splits=("test",)).summary() == "ok: 7 samples (test 7); scenes: none"
     ds = NPO(dst, "test", size=(288, 512))
     item = ds[2]
     assert item["name"] == "000795" and item["dataset"] == "npo"
@@ -149,7 +151,9 @@ def test_cli_import_then_check(tmp_path, monkeypatch, capfd):
     out = tmp_path / "out"
     code, stdout, stderr = run_cli(["data", "import-npo-samples", str(FIXTURE), str(out)], monkeypatch, capfd)
     assert code == 0 and stderr == "" and stdout.startswith(f"imported 7 NPO sample frames into {out}")
-    code, stdout, _ = run_cli(["data", "check", str(out), "--layout", "npo"], monkeypatch, capfd)
+    code, stdout, _ = run_cli(
+        ["data", "check", str(out), "--layout", "npo", "--split", "test"], monkeypatch, capfd
+    )
     assert code == 0 and stdout.startswith("ok: 7 samples")
     # A non-empty destination is refused, and accepted with --overwrite.
     code, stdout, stderr = run_cli(["data", "import-npo-samples", str(FIXTURE), str(out)], monkeypatch, capfd)
@@ -216,7 +220,7 @@ def test_general_frames_and_missing_partners(tmp_path):
     assert summary.ids == ["frame7"] and tuple(summary.class_pixels) == (h * w - 100 - 10, 100, 10)
     depth = cv2.imread(str(tmp_path / "out" / "depth" / "depthframe7.png"), cv2.IMREAD_UNCHANGED)
     assert (depth[:, 0] == 0).all() and (np.diff(depth.astype(int), axis=1) > 0).all()
-    assert check_dataset(tmp_path / "out", "npo").total == 1
+    assert check_dataset(tmp_path / "out", "npo", splits=("test",)).total == 1
     (src / "label" / "labelframe7.png").rename(src / "label" / "labelother.png")
     with pytest.raises(DatasetError, match=r"labelframe7\.png: missing file"):
         import_npo_samples(src, tmp_path / "out2")

@@ -104,12 +104,43 @@ def test_refuses_a_non_empty_out(tmp_path, tiny_config, capsys):
     out = tmp_path / "full"
     out.mkdir()
     (out / "keep.txt").write_text("user data")
-    assert simulate(out, tiny_config, "--workers", "1") == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error: ") and "--overwrite" in err[0]
+    # Not a simulator dataset (no manifest): refused, with or without --overwrite, and left as it was.
+    for extra in ((), ("--overwrite",)):
+        assert simulate(out, tiny_config, "--workers", "1", *extra) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: ") and "simulate-manifest.json" in err[0]
+        assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+
+
+def test_overwrite_replaces_only_the_files_the_simulator_wrote(tmp_path, tiny_config, capsys):
+    out = tmp_path / "sim"
+    assert simulate(out, tiny_config, "--workers", "1") == 0
+    manifest = json.loads((out / "simulate-manifest.json").read_text())["files"]
+    written = [rel for rel in files(out) if rel != "simulate-manifest.json"]
+    assert sorted(manifest) == written  # the manifest lists exactly what the run wrote
+    assert json.loads((out / "simulate.json").read_text())["clearance_m"] == 0.1  # the value in effect
+    # A user's files beside the dataset, one of them in a layout folder with a layout-like name.
+    (out / "notes.txt").write_text("mine")
+    (out / "train_extra.txt").write_text("mine")
+    (out / "image" / "my_photo.png").write_bytes(b"mine")
+    assert simulate(out, tiny_config, "--workers", "1") == 2  # a dataset, but no --overwrite
+    assert "--overwrite" in capsys.readouterr().err
     assert simulate(out, tiny_config, "--workers", "1", "--frames", "4", "--overwrite") == 0
-    assert (out / "keep.txt").read_text() == "user data"  # --overwrite replaces only the dataset's own files
-    assert len(list((out / "image").glob("*.png"))) == 4
+    for rel in ("notes.txt", "train_extra.txt", "image/my_photo.png"):
+        assert (out / rel).read_bytes() == b"mine", rel
+    assert (
+        len(list((out / "image").glob("*.png"))) == 4 + 1
+        and len((out / "train.txt").read_text().split()) <= 4
+    )
+    assert set(json.loads((out / "simulate-manifest.json").read_text())["files"]) == set(files(out)) - {
+        "simulate-manifest.json", "notes.txt", "train_extra.txt", "image/my_photo.png"
+    }  # fmt: skip
+    # A file the next run would write but the manifest does not list is never replaced.
+    names = (out / "train.txt").read_text().split()
+    (out / "simulate-manifest.json").write_text(json.dumps({"files": ["train.txt"]}))
+    assert simulate(out, tiny_config, "--workers", "1", "--frames", "4", "--overwrite") == 2
+    assert f"image/{names[0]}.png: exists and was not written" in capsys.readouterr().err
+    assert (out / "notes.txt").exists() and (out / "image" / f"{names[0]}.png").exists()
 
 
 def test_random_split_and_bad_arguments(tmp_path, tiny_config, capsys):

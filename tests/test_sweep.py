@@ -132,27 +132,27 @@ def sweep(paths, experiments, runs, bench=None, **kw) -> tuple[int, str]:
 def test_plan_expands_seeds_models_variants_and_orders_teachers_first():
     plan = build_plan([SWEEPS / "main.yaml", SWEEPS / "ablation.yaml"], "cpu")
     items = plan.items
-    # main: 3 seeds x (4 methods + 1 Stage I teacher); the cpu ablation (seed 0 only) adds depth-only, λ=0
-    # and rgb-source.
-    assert len(items) == 3 * 5 + 1 * 3
+    # main: 3 seeds x (4 methods + 1 Stage I teacher); the cpu ablation adds λ = 0 on the same 3 seeds
+    # (paired with the main LuSeg runs) and depth-only and rgb-source at seed 0.
+    assert len(items) == 3 * 5 + 3 + 2
     seen = set()
     for item in items:
         assert all(dep in seen for dep in item.deps), f"{item.name} planned before its teacher"
         seen.add(item.run_id)
     lusegs = [i for i in items if i.run_id.startswith("luseg-")]
-    assert len(lusegs) == 3 + 2 and all(len(i.deps) == 1 for i in lusegs)
-    # One teacher per seed, shared by the seed's LuSeg, λ = 0 and contrast-source runs; at seed 0 it *is*
-    # the ablation's "RGB only" row.
+    assert len(lusegs) == 3 + 3 + 1 and all(len(i.deps) == 1 for i in lusegs)
+    # One teacher per seed, shared by the seed's LuSeg and λ = 0 runs (and the contrast-source run at seed
+    # 0); each *is* the ablation's "RGB only" row of its seed.
     teachers = [i for i in items if i.users]
-    assert len(teachers) == 3 and sorted(len(t.users) for t in teachers) == [1, 1, 3]
-    assert [any(r.endswith(": RGB only") for r in t.rows) for t in teachers] == [True, False, False]
-    # The ablation's LuSeg row is the main LuSeg run: one item, linked into ablation/.
+    assert len(teachers) == 3 and sorted(len(t.users) for t in teachers) == [2, 2, 3]
+    assert [any(r.endswith(": RGB only") for r in t.rows) for t in teachers] == [True, True, True]
+    # The ablation's LuSeg row is the main LuSeg run of each seed: one item, linked into ablation/.
     shared = [i for i in items if len(i.rows) == 2 and i.run_id.startswith("luseg-")]
-    assert len(shared) == 1 and all(i.folder == "main" and i.links == ["ablation"] for i in shared)
+    assert len(shared) == 3 and all(i.folder == "main" and i.links == ["ablation"] for i in shared)
     # Variants change the config and so the id; ids are stable and follow luseg.runs.run_id.
     manifest = {r["label"]: r for r in plan.manifests["ablation"]["rows"] if r["seed"] == 0}
     assert len({r["run_id"] for r in manifest.values()}) == 5
-    expected = run_id(resolve("luseg", "cpu", "reference", {"seed": 0, "model": {"contrastive_weight": 0.0},
+    expected = run_id(resolve("luseg", "cpu", None, {"seed": 0, "model": {"contrastive_weight": 0.0},
                                                             "data": {"dataset": "lunarseg", "root": "elsewhere"}}))  # fmt: skip
     assert manifest["RGB+depth, no CDFM (λ = 0)"]["run_id"] == expected  # data.root is not part of the id
     again = build_plan([SWEEPS / "main.yaml", SWEEPS / "ablation.yaml"], "cpu")
@@ -251,7 +251,8 @@ def test_sweep_trains_in_order_skips_done_and_continues_past_failures(setup, tmp
     assert [r["label"] for r in manifest["rows"]] == ["Tiny", "Student", "Broken", "Student of broken"]
     assert manifest["dataset"]["simulate"] == {"frames": 12, "size": "32x32", "seed": 3}
     rc, out = sweep([path], experiments, runs, dry_run=True)
-    assert out.count(" done ") == 2 and out.count(" partial ") == 1  # broken wrote config.yaml before failing
+    # A first attempt that fails before its first checkpoint leaves nothing behind (issue 15): still new.
+    assert out.count(" done ") == 2 and out.count(" partial ") == 0 and out.count(" new ") == 2
 
 
 def test_interrupted_runs_resume_and_shared_runs_are_linked(setup, tmp_path):

@@ -23,12 +23,13 @@ model:
 recipes:
   reference: recipes/clft_reference.yaml
   improved: recipes/clft_improved.yaml
+  cpu: recipes/clft_cpu.yaml
 profiles:
   # Non-paper: ViT-Ti with its first 4 blocks (hooks 0/1/2/3) and a 32-channel decoder (head 16/4), for CI.
   smoke:
     model: {variant: tiny, vit_depth: 4, resample_dim: 32}
-  # Non-paper: ViT-Ti (12 blocks, hooks 2/5/8/11) with a 128-channel decoder (head 64/16) instead of 256,
+  # Non-paper: ViT-Ti (12 blocks, hooks 2/5/8/11) with a 64-channel decoder (head 32/8) instead of 256,
   # so a 2-core CPU trains it at 96x128; batch from the cpu profile (the reference's 24 is for a GPU).
   cpu:
-    model: {variant: tiny, resample_dim: 128}
+    model: {variant: tiny, resample_dim: 64}
   paper: {}

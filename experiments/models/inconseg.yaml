@@ -10,6 +10,7 @@ model:
 recipes:
   reference: recipes/inconseg_reference.yaml
   improved: recipes/inconseg_improved.yaml
+  cpu: recipes/inconseg_cpu.yaml
 profiles:
   smoke: {model.encoder_depth: 18}
   cpu: {model.encoder_depth: 18}

@@ -18,6 +18,7 @@ model:
 recipes:
   reference: recipes/luseg_stage2_reference.yaml
   improved: recipes/luseg_improved.yaml
+  cpu: recipes/luseg_cpu.yaml
 profiles:
   smoke: {model.encoder_depth: 18}
   cpu: {model.encoder_depth: 18}

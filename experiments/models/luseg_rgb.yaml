@@ -12,6 +12,7 @@ model:
 recipes:
   reference: recipes/luseg_stage1_reference.yaml
   improved: recipes/luseg_stage1_improved.yaml
+  cpu: recipes/luseg_stage1_cpu.yaml
 profiles:
   smoke: {model.encoder_depth: 18}
   cpu: {model.encoder_depth: 18}

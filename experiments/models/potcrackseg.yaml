@@ -14,15 +14,15 @@ model:
 recipes:
   reference: recipes/potcrackseg_reference.yaml
   improved: recipes/potcrackseg_improved.yaml
+  cpu: recipes/potcrackseg_cpu.yaml
 profiles:
   # Non-paper: MiT "tiny" (widths 16/32/64/128, one block per stage) and E = 32, for CI in seconds;
   # no warm-up (the smoke profile trains one epoch).
   smoke:
     model: {backbone: tiny, embed_dim: 32}
     train: {schedule: {warmup_epochs: 0}}
-  # Non-paper: MiT-B0 encoders (the PotCrackSeg-0B widths) with E = 256 instead of 512, so a 2-core CPU
-  # trains it at 96x128; warm-up shortened to 1 epoch because the cpu profile trains 8 epochs, not 500.
+  # Non-paper: MiT-B0 encoders (the PotCrackSeg-0B widths) with E = 128 instead of 512, so a 2-core CPU
+  # trains it at 96x128 (schedule: recipes/potcrackseg_cpu.yaml).
   cpu:
-    model: {backbone: b0, embed_dim: 256}
-    train: {schedule: {warmup_epochs: 1}}
+    model: {backbone: b0, embed_dim: 128}
   paper: {}

@@ -10,14 +10,15 @@
 name: ablation
 table: ablation
 dataset: lunarseg_sim
-seeds:                      # cpu: one seed keeps the default job in budget (the main table has three)
-  smoke: [0]
-  cpu: [0]
+seeds:                      # cpu: one seed keeps the default job in budget, except for the λ = 0 row,
+  smoke: [0]                # which runs on the main table's three seeds so that "does CDFM help?" is a
+  cpu: [0]                  # paired comparison with an error bar (same seeds, same Stage I teachers)
   paper: [0]
-recipes: [reference]
+
 runs:
   - {label: Depth only, model: luseg_depth}
-  - {label: RGB only, model: luseg_rgb}
-  - {label: "RGB+depth, no CDFM (λ = 0)", model: luseg, set: {model.contrastive_weight: 0.0}}
-  - {label: RGB+depth+CDFM (LuSeg), model: luseg}
+  - {label: RGB only, model: luseg_rgb, seeds: {cpu: [0, 1, 2]}}   # = the Stage I teachers: free
+  - {label: "RGB+depth, no CDFM (λ = 0)", model: luseg, set: {model.contrastive_weight: 0.0},
+     seeds: {cpu: [0, 1, 2]}}
+  - {label: RGB+depth+CDFM (LuSeg), model: luseg, seeds: {cpu: [0, 1, 2]}}
   - {label: "RGB+depth+CDFM, contrast source rgb (reference code)", model: luseg, set: {model.contrast_source: rgb}}

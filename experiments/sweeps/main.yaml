@@ -5,10 +5,12 @@
 #   table:     the report table it feeds: main | per_scene | npo | ablation | runtime
 #   dataset:   a file stem in experiments/datasets/ (or {profile: stem})
 #   seeds:     {profile: [seed, ...]}: every row runs once per seed
-#   recipes:   recipe names (default [reference]); a row without `recipe:` runs once per recipe
+#   recipes:   recipe names (default: the profile's recipe, `cpu` for cpu, else `reference`); a row
+#              without `recipe:` runs once per recipe
 #   set:       overrides for every run of the file (dotted keys, values as in `luseg train --set`)
 #   runs:      the rows: {label: table row name, model: experiments/models/<model>.yaml,
-#              recipe: optional, set: optional overrides (a named variant)}
+#              recipe: optional, set: optional overrides (a named variant),
+#              seeds: optional {profile: [seed, ...]} replacing the file's seeds for this row}
 #   runs_from: (instead of runs) another sweep file whose runs this one reads; trains nothing
 #   bench:     (instead of runs) `luseg bench` settings per profile, with `models:`
 # One run = row x recipe x seed, resolved by luseg.config.resolve(model, profile, recipe, overrides)
@@ -24,7 +26,7 @@ seeds:
   smoke: [0]
   cpu: [0, 1, 2]
   paper: [0]
-recipes: [reference]
+
 runs:
   - {label: PotCrackSeg, model: potcrackseg}
   - {label: CLFT, model: clft}

@@ -10,7 +10,7 @@ seeds:
   smoke: [0]
   cpu: [0, 1, 2]
   paper: [0]
-recipes: [reference]
+
 runs:
   - {label: PotCrackSeg, model: potcrackseg}
   - {label: CLFT, model: clft}

@@ -8,7 +8,7 @@ seeds:
   smoke: [0]
   cpu: [0]
   paper: [0]
-recipes: [reference]
+
 runs:
   - {label: LuSeg (sum at the bottleneck), model: luseg}
   - {label: LuSeg + gated bottleneck (example variant), model: luseg_gated}

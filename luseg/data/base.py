@@ -32,6 +32,7 @@ class RGBDDataset(Dataset):
         size: (H, W) network input size, or None for the stored size.
         depth_mode: `max` (per-image maximum, guarded) or `metric` (metres / max_range_m, clipped).
         max_range_m: range mapped to 1.0 in `metric` mode.
+        near_m: distance mapped to 1.0 in `inverse` mode (d = min(1, near_m / z), no depth = 0).
         augment: None (off) or an augmentation dict (see `luseg.data.transforms`).
         limit: keep only the first `limit` names of the split (deterministic subset).
         seed: seeds the augmentation streams (with the epoch and the index).
@@ -51,6 +52,7 @@ class RGBDDataset(Dataset):
         limit: int | None = None,
         seed: int = 0,
         depth_scale_m: float | None = None,
+        near_m: float = depth_codes.DEFAULT_NEAR_M,
     ) -> None:
         self.root = Path(root)
         self.split = split
@@ -58,6 +60,7 @@ class RGBDDataset(Dataset):
         depth_codes.check_mode(depth_mode, max_range_m)
         self.depth_mode = depth_mode
         self.max_range_m = float(max_range_m)
+        self.near_m = float(near_m)
         self.depth_scale_override = depth_scale_m
         self.augment = Augment.from_config(augment)
         self.seed = int(seed)
@@ -113,6 +116,7 @@ class RGBDDataset(Dataset):
             self.depth_mode,
             scale_m=self.depth_scale_m(raw.depth.dtype),
             max_range_m=self.max_range_m,
+            near_m=self.near_m,
         )
         label = resize_nearest(raw.label, self.size)
         if self.augment is not None:

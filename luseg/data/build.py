@@ -4,8 +4,9 @@
       dataset: lunarseg | npo
       root: data/lunarseg-sim
       size: [H, W] | null
-      depth_mode: max | metric          (default max)
+      depth_mode: max | metric | inverse (default max)
       max_range_m: 65.535               (metric mode only)
+      near_m: 1.0                       (inverse mode only: d = min(1, near_m / z))
       depth_scale_m: null               (metres per depth code; null = the layout's default)
       augment: null | {hflip: 0.5, scale: [0.75, 1.25], crop: true, brightness: 0.2, contrast: 0.2}
       limit: null | N                   (first N names of every split)
@@ -20,13 +21,23 @@ from collections.abc import Mapping
 from typing import Any
 
 from luseg.data.base import RGBDDataset
-from luseg.data.depth import DEFAULT_MAX_RANGE_M
+from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
 from luseg.data.lunarseg import LunarSeg
 from luseg.data.npo import NPO
 from luseg.errors import LusegError
 
 DATASETS: dict[str, type[RGBDDataset]] = {"lunarseg": LunarSeg, "npo": NPO}
-_DATASET_KEYS = {"dataset", "root", "size", "depth_mode", "max_range_m", "depth_scale_m", "augment", "limit"}
+_DATASET_KEYS = {
+    "dataset",
+    "root",
+    "size",
+    "depth_mode",
+    "max_range_m",
+    "depth_scale_m",
+    "augment",
+    "limit",
+    "near_m",
+}
 # Keys of the same section that belong to the loader, not the reader.
 LOADER_KEYS = {"num_workers", "pin_memory"}
 
@@ -52,4 +63,5 @@ def build_dataset(data_cfg: Mapping[str, Any], split: str, train: bool, *, seed:
         limit=data_cfg.get("limit"),
         seed=seed,
         depth_scale_m=data_cfg.get("depth_scale_m"),
+        near_m=data_cfg.get("near_m") or DEFAULT_NEAR_M,
     )

@@ -16,6 +16,7 @@ from tqdm import tqdm
 
 from luseg.data.base import RGBDDataset
 from luseg.data.build import DATASETS
+from luseg.data.files import split_path
 from luseg.data.lunarseg import SCENES
 from luseg.errors import DatasetError, LusegError
 
@@ -57,6 +58,9 @@ def check_dataset(
     if not root.is_dir():
         raise DatasetError(f"{root}: missing dataset folder")
     datasets: list[RGBDDataset] = [DATASETS[layout](root, split) for split in splits]
+    for dataset in datasets:  # a split with nothing in it cannot train or evaluate anything
+        if len(dataset) == 0:
+            raise DatasetError(f"{split_path(root, dataset.split)}: empty split (no sample names)")
     report = CheckReport()
     total = sum(len(d) for d in datasets)
     if progress is None:

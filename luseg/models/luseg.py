@@ -34,6 +34,7 @@ checkpoint map one to one. Deviations, each deliberate:
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -43,7 +44,7 @@ from torch import Tensor, nn
 
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
-from luseg.losses import lovasz_softmax, nt_xent
+from luseg.losses import lovasz_softmax, nt_xent, segmentation_loss
 from luseg.models.registry import register_model
 from luseg.nn.blocks import UpBlock, check_input_size, conv3x3
 from luseg.nn.resnet import attach_encoder, build_resnet, encode, out_channels
@@ -53,6 +54,51 @@ STEM_SKIP_WIDTH = 128  # the stem skip conv 64→128 and the width after up-bloc
 TEACHER_MISSING = (
     "luseg Stage II needs a Stage I teacher: pass teacher_checkpoint (a luseg_rgb state_dict file)"
 )
+
+
+@dataclass(frozen=True)
+class DecoderOptions:
+    """Project switches of the LuSeg networks (issue 11); the defaults are the reference.
+
+    stem_skip_width: width of the stem skip conv and of the last decoder stage (reference 128 at every
+        depth; a ResNet-18 encoder's layer1 is only 64 wide, so the cpu recipes scale it to 32, which
+        halves a training step there);
+    encoder_width: every ResNet width × this (1.0 = the standard ResNet; the cpu recipes use 0.5, so
+        a ResNet-18 step costs about a third; no pretrained file then);
+    head_bias: a bias on the classifier's transposed conv (the reference has none, and without its
+        BN+ReLU the head cannot learn class priors);
+    upsample_init: `default` (PyTorch) or `icnr` for every 2×2 stride-2 transposed conv (no checkerboard
+        at init);
+    lovasz_weight, ce_weight, class_weights: the segmentation loss, lovasz_weight · Lovász +
+        ce_weight · CE(class_weights) (reference: Lovász alone, 1 and 0).
+    """
+
+    stem_skip_width: int = STEM_SKIP_WIDTH
+    encoder_width: float = 1.0
+    head_bias: bool = False
+    upsample_init: str = "default"
+    lovasz_weight: float = 1.0
+    ce_weight: float = 0.0
+    class_weights: tuple[float, ...] | None = None
+
+    @classmethod
+    def build(cls, model: str, options: Mapping[str, Any], num_classes: int) -> DecoderOptions:
+        unknown = sorted(set(options) - {f.name for f in fields(cls)})
+        if unknown:
+            raise LusegError(f"{model}: unknown option(s) {', '.join(unknown)}")
+        opts = {k: v for k, v in options.items() if v is not None or k == "class_weights"}
+        out = cls(**opts)
+        if out.upsample_init not in ("default", "icnr"):
+            raise LusegError(f"{model}: upsample_init must be 'default' or 'icnr', got {out.upsample_init!r}")
+        if out.class_weights is not None:
+            if len(out.class_weights) != num_classes:
+                raise LusegError(
+                    f"{model}: class_weights needs {num_classes} values, got {out.class_weights}"
+                )
+            object.__setattr__(out, "class_weights", tuple(float(w) for w in out.class_weights))
+        if out.lovasz_weight < 0 or out.ce_weight < 0 or out.lovasz_weight + out.ce_weight == 0:
+            raise LusegError(f"{model}: need lovasz_weight, ce_weight >= 0, not both 0")
+        return out
 
 
 class _ConcatSkipNet(nn.Module):
@@ -69,8 +115,10 @@ class _ConcatSkipNet(nn.Module):
         lovasz_classes: str | list[int],
         lovasz_per_image: bool,
         ignore_index: int,
+        options: DecoderOptions,
     ) -> None:
         super().__init__()
+        self.options = options
         self.modalities = modalities
         self.decoder_name = decoder
         self.encoder_depth = encoder_depth
@@ -81,17 +129,22 @@ class _ConcatSkipNet(nn.Module):
         # Recorded by runs: which encoders started from a pretrained file (None = random init).
         self.pretrained_from: dict[str, str | None] = {}
         for mod in modalities:
-            resnet = build_resnet(encoder_depth, 3 if mod == "rgb" else 1, pretrained)
+            resnet = build_resnet(encoder_depth, 3 if mod == "rgb" else 1, pretrained, options.encoder_width)
             attach_encoder(self, f"encoder_{mod}", resnet)
             self.pretrained_from[f"encoder_{mod}"] = resnet.pretrained_from
-        c = out_channels(encoder_depth)
+        c = out_channels(encoder_depth, options.encoder_width)
         n = len(modalities)
+        stem = options.stem_skip_width
         for mod in modalities:
-            self.add_module(f"skip_tranform_{mod}", conv3x3(c[0], STEM_SKIP_WIDTH))
-        ins = (c[4], c[3], c[2], c[1], STEM_SKIP_WIDTH)
-        outs = (c[3], c[2], c[1], STEM_SKIP_WIDTH, num_classes)
+            self.add_module(f"skip_tranform_{mod}", conv3x3(c[0], stem))
+        ins = (c[4], c[3], c[2], c[1], stem)
+        outs = (c[3], c[2], c[1], stem, num_classes)
         for stage, cin, cout in zip((5, 4, 3, 2, 1), ins, outs):
-            block = UpBlock(cin, cout, bn_relu_out=logits_bn_relu or stage != 1)
+            head = stage == 1
+            block = UpBlock(
+                cin, cout, bn_relu_out=logits_bn_relu or not head, bias=head and options.head_bias,
+                icnr=options.upsample_init == "icnr",
+            )  # fmt: skip
             self.add_module(f"deconv{stage}_{decoder}", block)
         # decoder_cat1..4 fuse at stages 5..2: concat [decoder, skip per modality] → conv3×3 → BN, no ReLU.
         for i, width in enumerate(outs[:4], start=1):
@@ -128,6 +181,15 @@ class _ConcatSkipNet(nn.Module):
             ignore_index=self.ignore_index,
         )
 
+    def segmentation_loss(self, logits: Tensor, labels: Tensor) -> dict[str, Tensor]:
+        """lovasz_weight · Lovász + ce_weight · CE(class_weights); the reference is Lovász alone (1, 0)."""
+        o = self.options
+        return segmentation_loss(
+            logits, labels, lovasz_weight=o.lovasz_weight, ce_weight=o.ce_weight, class_weights=o.class_weights,
+            ignore_index=self.ignore_index, lovasz_classes=self.lovasz_classes,
+            lovasz_per_image=self.lovasz_per_image,
+        )  # fmt: skip
+
 
 class _SingleModalityNet(_ConcatSkipNet):
     """One encoder (`modality`) + the concatenated-skip decoder; Lovász-Softmax loss (§1.5, §3)."""
@@ -143,11 +205,12 @@ class _SingleModalityNet(_ConcatSkipNet):
         lovasz_classes: str | list[int] = "present",
         lovasz_per_image: bool = False,
         ignore_index: int = IGNORE_INDEX,
+        **options: Any,
     ) -> None:
         m = self.modality
         super().__init__(
             (m,), m, encoder_depth, num_classes, pretrained, logits_bn_relu, lovasz_classes, lovasz_per_image,
-            ignore_index,
+            ignore_index, DecoderOptions.build(type(self).__name__, options, num_classes),
         )  # fmt: skip
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
@@ -155,8 +218,8 @@ class _SingleModalityNet(_ConcatSkipNet):
         return {"logits": self.decode(taps[4], [taps]), f"feat_{self.modality}": taps[4].flatten(1)}
 
     def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
-        lov = self.lovasz(outputs["logits"], batch["label"])
-        return {"total": lov, "lovasz": lov}
+        terms = self.segmentation_loss(outputs["logits"], batch["label"])
+        return {"total": terms.pop("seg"), **terms}
 
 
 @register_model("luseg_rgb")
@@ -179,8 +242,15 @@ class LusegDepth(_SingleModalityNet):
 def load_teacher(path: str | Path, encoder_depth: int, num_classes: int) -> LusegRGB:
     """The frozen Stage I network from a luseg_rgb state_dict file: eval mode, no gradients (§2.2)."""
     state = read_state_dict(path, "Stage I teacher checkpoint")
-    head_bn = "deconv1_rgb.transbn.weight" in state  # the head quirk of the Stage I run, read from its keys
-    teacher = LusegRGB(encoder_depth, num_classes, None, logits_bn_relu=head_bn)
+    # The decoder switches of the Stage I run, read from its keys and shapes (only the encoder is used).
+    head_bn = "deconv1_rgb.transbn.weight" in state
+    stem = state["skip_tranform_rgb.weight"].shape[0] if "skip_tranform_rgb.weight" in state else None
+    first = state.get("encoder_rgb_conv1.weight")
+    width = 1.0 if first is None else first.shape[0] / 64
+    teacher = LusegRGB(
+        encoder_depth, num_classes, None, logits_bn_relu=head_bn, stem_skip_width=stem,
+        head_bias="deconv1_rgb.transconv.bias" in state, encoder_width=width,
+    )  # fmt: skip
     try:
         teacher.load_state_dict(state, strict=True)
     except RuntimeError as err:
@@ -218,6 +288,7 @@ class Luseg(_ConcatSkipNet):
         lovasz_classes: str | list[int] = "present",
         lovasz_per_image: bool = False,
         ignore_index: int = IGNORE_INDEX,
+        **options: Any,
     ) -> None:
         if contrast_source not in ("depth", "rgb"):
             raise LusegError(
@@ -241,6 +312,7 @@ class Luseg(_ConcatSkipNet):
             lovasz_classes,
             lovasz_per_image,
             ignore_index,
+            DecoderOptions.build(type(self).__name__, options, num_classes),
         )
         self.contrast_source = contrast_source
         self.contrastive_weight = float(contrastive_weight)
@@ -305,13 +377,14 @@ class Luseg(_ConcatSkipNet):
         return rgb + depth
 
     def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:
-        lov = self.lovasz(outputs["logits"], batch["label"])
+        terms = self.segmentation_loss(outputs["logits"], batch["label"])
+        seg = terms.pop("seg")
         if "feat_teacher" in outputs:
             anchors = outputs["feat_depth" if self.contrast_source == "depth" else "feat_rgb"]
             con = nt_xent(anchors.float(), outputs["feat_teacher"].float(), temperature=self.temperature)
-        else:  # eval mode or λ = 0: no CDFM term (validation logs the Lovász loss only, as the reference)
-            con = lov.new_zeros(())
-        return {"total": lov + self.contrastive_weight * con, "lovasz": lov, "contrastive": con}
+        else:  # eval mode or λ = 0: no CDFM term (validation logs the segmentation loss only, as the reference)
+            con = seg.new_zeros(())
+        return {"total": seg + self.contrastive_weight * con, **terms, "contrastive": con}
 
 
 # Modules of the reference LuSeg_S that it builds but never calls (spec luseg.md §1.8).

@@ -30,7 +30,7 @@ class LusegGated(Luseg):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        channels = out_channels(kwargs.get("encoder_depth", 152))[4]
+        channels = out_channels(kwargs.get("encoder_depth", 152), kwargs.get("encoder_width") or 1.0)[4]
         self.bottleneck_gate = nn.Conv2d(2 * channels, channels, kernel_size=1)
         nn.init.zeros_(self.bottleneck_gate.weight)  # gate = sigmoid(0) = 0.5: starts as the plain sum
         nn.init.zeros_(self.bottleneck_gate.bias)

@@ -11,6 +11,7 @@ and width must be multiples of 32 (`check_input_size`).
 
 from __future__ import annotations
 
+import torch
 from torch import Tensor, nn
 
 from luseg.errors import LusegError
@@ -32,6 +33,14 @@ def check_input_size(x: Tensor, model: str = "model") -> None:
 def conv3x3(cin: int, cout: int) -> nn.Conv2d:
     """3×3 conv, stride 1, padding 1, with bias (every decoder conv of the reference has a bias)."""
     return nn.Conv2d(cin, cout, 3, padding=1, bias=True)
+
+
+def icnr_init(conv: nn.ConvTranspose2d) -> None:
+    """Copy the first tap of a stride-s transposed conv's s×s kernel to every tap (and zero its bias)."""
+    with torch.no_grad():
+        conv.weight.copy_(conv.weight[:, :, :1, :1].expand_as(conv.weight))
+        if conv.bias is not None:
+            conv.bias.zero_()
 
 
 class SqueezeExcite(nn.Module):
@@ -68,9 +77,15 @@ class UpBlock(nn.Module):
     BN → ReLU), summed, squeeze-excitation, then ConvTranspose2d(k2, s2, no bias) → BN → ReLU.
     `bn_relu_out=False` drops the final BN and ReLU (used for the classification head when the
     reference's non-negative "logits" quirk is switched off, spec luseg.md §1.4, §11.3).
+    Project switches (issue 11), both off in the reference: `bias=True` gives the transposed conv a bias
+    (without BN after it, a head without bias cannot learn class priors); `icnr=True` starts the four
+    taps of the 2×2 stride-2 kernel equal (ICNR, Aitken et al. 2017), so at init the block is nearest
+    upsampling of a 1×1 conv instead of four unrelated kernels that paint a checkerboard.
     """
 
-    def __init__(self, cin: int, cout: int, bn_relu_out: bool = True) -> None:
+    def __init__(
+        self, cin: int, cout: int, bn_relu_out: bool = True, bias: bool = False, icnr: bool = False
+    ) -> None:
         super().__init__()
         if cin % 4:
             raise LusegError(
@@ -87,7 +102,9 @@ class UpBlock(nn.Module):
         self.shortcutbn = nn.BatchNorm2d(mid)
         self.relu = nn.ReLU(inplace=True)
         self.se = SqueezeExcite(mid)
-        self.transconv = nn.ConvTranspose2d(mid, cout, kernel_size=2, stride=2, padding=0, bias=False)
+        self.transconv = nn.ConvTranspose2d(mid, cout, kernel_size=2, stride=2, padding=0, bias=bias)
+        if icnr:
+            icnr_init(self.transconv)
         self.bn_relu_out = bn_relu_out
         self.transbn = nn.BatchNorm2d(cout) if bn_relu_out else None
 

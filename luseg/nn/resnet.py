@@ -35,11 +35,19 @@ BLOCK_COUNTS: dict[int, tuple[str, tuple[int, int, int, int]]] = {
 WIDTHS = (64, 128, 256, 512)  # base width of layer1..layer4
 
 
-def out_channels(depth: int) -> list[int]:
-    """Channels of the five taps [stem, layer1, layer2, layer3, layer4] for a ResNet `depth`."""
+def out_channels(depth: int, width: float = 1.0) -> list[int]:
+    """Channels of the five taps [stem, layer1, layer2, layer3, layer4] for a ResNet `depth` whose
+    widths are scaled by `width` (1.0 = the standard ResNet)."""
     kind, _ = _spec(depth)
     expansion = 1 if kind == "basic" else 4
-    return [64, *(w * expansion for w in WIDTHS)]
+    return [scaled(64, width), *(scaled(w, width) * expansion for w in WIDTHS)]
+
+
+def scaled(channels: int, width: float) -> int:
+    """`channels` × `width`, rounded to a multiple of 8 (at least 8)."""
+    if not 0 < width <= 1:
+        raise LusegError(f"ResNet width multiplier must be in (0, 1], got {width!r}")
+    return max(8, round(channels * width / 8) * 8)
 
 
 def _spec(depth: int) -> tuple[str, tuple[int, int, int, int]]:
@@ -101,9 +109,9 @@ class Bottleneck(nn.Module):
         return self.relu(out + identity)
 
 
-def stem_conv(in_channels: int) -> nn.Conv2d:
+def stem_conv(in_channels: int, channels: int = 64) -> nn.Conv2d:
     """The 7×7 stride-2 stem conv (no bias)."""
-    return nn.Conv2d(in_channels, 64, 7, stride=2, padding=3, bias=False)
+    return nn.Conv2d(in_channels, channels, 7, stride=2, padding=3, bias=False)
 
 
 def mean_stem_from_rgb(weight: Tensor) -> Tensor:
@@ -135,22 +143,26 @@ def run_stages(
 class ResNet(nn.Module):
     """A torchvision-layout ResNet without the classifier (unless `num_classes` is given)."""
 
-    def __init__(self, depth: int, in_channels: int = 3, num_classes: int | None = None) -> None:
+    def __init__(
+        self, depth: int, in_channels: int = 3, num_classes: int | None = None, width: float = 1.0
+    ) -> None:
         super().__init__()
         kind, counts = _spec(depth)
         block = BasicBlock if kind == "basic" else Bottleneck
         self.depth = depth
         self.in_channels = in_channels
-        self.out_channels = out_channels(depth)
+        self.width = width
+        self.out_channels = out_channels(depth, width)
         self.pretrained_from: str | None = None
-        self.conv1 = stem_conv(in_channels)
-        self.bn1 = nn.BatchNorm2d(64)
+        stem = scaled(64, width)
+        self.conv1 = stem_conv(in_channels, stem)
+        self.bn1 = nn.BatchNorm2d(stem)
         self.relu = nn.ReLU(inplace=True)
         self.maxpool = nn.MaxPool2d(kernel_size=3, stride=2, padding=1)
-        cin = 64
-        for i, (width, count) in enumerate(zip(WIDTHS, counts)):
+        cin = stem
+        for i, (base, count) in enumerate(zip(WIDTHS, counts)):
             stride = 1 if i == 0 else 2
-            layer, cin = _make_layer(block, cin, width, count, stride)
+            layer, cin = _make_layer(block, cin, scaled(base, width), count, stride)
             self.add_module(f"layer{i + 1}", layer)
         if num_classes is not None:
             self.avgpool = nn.AdaptiveAvgPool2d(1)
@@ -163,7 +175,7 @@ class ResNet(nn.Module):
             # The random 1-channel stem follows the same rule as the pretrained one: the channel mean
             # of a (here freshly initialised) 3-channel kernel, so both cases have the same scale.
             with torch.no_grad():
-                rgb = stem_conv(3).weight
+                rgb = stem_conv(3, stem).weight
                 nn.init.kaiming_normal_(rgb, mode="fan_out", nonlinearity="relu")
                 self.conv1.weight.copy_(mean_stem_from_rgb(rgb))
 
@@ -230,13 +242,18 @@ def load_checkpoint(model: ResNet, path: str | Path) -> None:
     model.pretrained_from = str(path)
 
 
-def build_resnet(depth: int, in_channels: int = 3, pretrained: str | Path | None = None) -> ResNet:
+def build_resnet(
+    depth: int, in_channels: int = 3, pretrained: str | Path | None = None, width: float = 1.0
+) -> ResNet:
     """A ResNet-`depth` encoder (no classifier) with `in_channels` (3 = RGB, 1 = depth), optionally
     initialised from a local torchvision checkpoint file (DESIGN §3.4). `model.pretrained_from` records
-    the file, or None for random weights."""
+    the file, or None for random weights. `width` < 1 scales every layer (a CPU-budget switch, not a
+    torchvision model: it takes no pretrained file)."""
     if in_channels not in (1, 3):
         raise LusegError(f"ResNet in_channels must be 1 or 3, got {in_channels}")
-    model = ResNet(depth, in_channels)
+    if pretrained is not None and width != 1.0:
+        raise LusegError(f"pretrained ResNet weights need width 1.0, got width {width}")
+    model = ResNet(depth, in_channels, width=width)
     if pretrained is not None:
         load_checkpoint(model, pretrained)
     return model

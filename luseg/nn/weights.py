@@ -8,6 +8,7 @@ missing, unexpected or mis-shaped keys in the message.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -15,6 +16,21 @@ import torch
 from torch import Tensor, nn
 
 from luseg.errors import LusegError
+
+
+def load_error(err: Exception) -> str:
+    """One line for a `torch.load(weights_only=True)` failure (torch's own message is a page that
+    suggests loading unsafely): a refused non-tensor object, or what is unreadable."""
+    text = str(err)
+    unsafe = re.search(r"Unsupported global: GLOBAL (\S+)", text)
+    if unsafe:
+        return (
+            f"refused: the file holds non-tensor objects (pickled Python global {unsafe[1]}); "
+            "only tensors and plain containers are loaded (weights_only=True)"
+        )
+    detail = re.search(r"WeightsUnpickler error:\s*(\S.*)", text)
+    line = detail[1] if detail else next((s.strip() for s in text.splitlines() if s.strip()), "")
+    return f"not a readable checkpoint ({type(err).__name__}: {line})"
 
 
 def read_state_dict(path: str | Path, what: str) -> dict[str, Tensor]:
@@ -26,8 +42,8 @@ def read_state_dict(path: str | Path, what: str) -> dict[str, Tensor]:
         raise LusegError(f"{path}: {what} not found")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many types for a torn or foreign file: one readable line
-        raise LusegError(f"{path}: cannot read {what} ({type(err).__name__}: {err})") from None
+    except Exception as err:  # torch raises many types for a torn, foreign or unsafe file: one line
+        raise LusegError(f"{path}: cannot read {what}: {load_error(err)}") from None
     for key in ("model", "state_dict", "model_state_dict"):
         if isinstance(state, Mapping) and isinstance(state.get(key), Mapping):
             state = state[key]

@@ -1,0 +1,221 @@
+"""Config values checked before a run writes anything: type, range and choices (issue 15, DESIGN §3.7).
+
+`RULES` maps the dotted keys the trainer, evaluator and data readers read to what they accept;
+`check_config(cfg)` checks every key of the table that the resolved config holds and raises one
+LusegError naming the first bad key, what it expects and what it got
+("train.epochs: expected an integer >= 1, got 'abc' (str)"). Keys outside the table are not checked
+here (a model's own keys are checked by the registry against its builder's signature), so a new
+config key needs no entry to work. No coercion: 2.5 is not an integer, `maybe` is not a boolean.
+YAML 1.1 reads `1e-3` (no dot) as a string, so a number key also takes a string that is a finite float.
+
+`check_device(name)` checks a `--device` request against what this torch can run on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from luseg.errors import LusegError
+
+
+@dataclass(frozen=True)
+class Rule:
+    kind: str  # int | number | bool | str | mapping | size
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False  # lo itself is excluded (> instead of >=)
+    choices: tuple[Any, ...] | None = None
+    null: bool = False  # None (YAML null) is accepted
+
+    def expects(self) -> str:
+        if self.choices is not None:
+            text = "one of " + ", ".join(str(c) for c in self.choices)
+        else:
+            text = {
+                "int": "an integer",
+                "number": "a number",
+                "bool": "true or false",
+                "str": "a string",
+                "mapping": "a mapping",
+                "size": "[height, width] (two integers >= 1)",
+            }[self.kind]
+            if self.lo is not None and self.hi is not None:
+                text += f" in {'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}]"
+            elif self.lo is not None:
+                text += f" {'>' if self.lo_open else '>='} {_num(self.lo)}"
+        return text + (" or null" if self.null else "")
+
+    def accepts(self, value: Any) -> bool:
+        if value is None:
+            return self.null
+        if self.choices is not None:
+            return any(type(value) is type(c) and value == c for c in self.choices)
+        if self.kind == "mapping":
+            return isinstance(value, Mapping)
+        if self.kind == "bool":
+            return isinstance(value, bool)
+        if self.kind == "str":
+            return isinstance(value, str)
+        if self.kind == "size":
+            return (
+                isinstance(value, Sequence)
+                and not isinstance(value, str)
+                and len(value) == 2
+                and all(_is_int(v) and v >= 1 for v in value)
+            )
+        if self.kind == "int":
+            if not _is_int(value):
+                return False
+            number = float(value)
+        else:
+            number = _as_number(value)
+            if number is None:
+                return False
+        if self.lo is not None and (number < self.lo or (self.lo_open and number == self.lo)):
+            return False
+        return self.hi is None or number <= self.hi
+
+
+def _num(x: float) -> str:
+    return str(int(x)) if float(x).is_integer() else str(x)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _as_number(value: Any) -> float | None:
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int | float):
+        number = float(value)
+    elif isinstance(value, str):
+        try:
+            number = float(value)
+        except ValueError:
+            return None
+    else:
+        return None
+    return number if math.isfinite(number) else None
+
+
+INT1 = Rule("int", lo=1)
+INT1_NULL = Rule("int", lo=1, null=True)
+INT0_NULL = Rule("int", lo=0, null=True)
+BOOL = Rule("bool")
+POSITIVE = Rule("number", lo=0, lo_open=True)
+POSITIVE_NULL = Rule("number", lo=0, lo_open=True, null=True)
+FRACTION = Rule("number", lo=0, hi=1)
+
+# Sections first: `train=5` is reported on `train`, not on `train.epochs`.
+RULES: dict[str, Rule] = {
+    "train": Rule("mapping"),
+    "eval": Rule("mapping", null=True),
+    "data": Rule("mapping"),
+    "model": Rule("mapping"),
+    "train.optimizer": Rule("mapping", null=True),
+    "train.schedule": Rule("mapping", null=True),
+    "data.augment": Rule("mapping", null=True),
+    "seed": Rule("int", lo=0),
+    "threads": INT1_NULL,
+    "train.epochs": INT1,
+    "train.batch_size": INT1,
+    "train.stop_after_epochs": INT0_NULL,
+    "train.grad_clip": Rule("number", lo=0, null=True),  # 0 or null: no clipping
+    "train.precision": Rule("str", choices=("fp32", "bf16", "amp")),
+    "train.deterministic": BOOL,
+    "train.channels_last": BOOL,
+    "train.ddp_find_unused": BOOL,
+    "train.optimizer.name": Rule("str", choices=("sgd", "adamw", "adam")),
+    "train.optimizer.lr": POSITIVE,
+    "train.optimizer.momentum": FRACTION,
+    "train.optimizer.weight_decay": Rule("number", lo=0),
+    "train.optimizer.eps": POSITIVE,
+    "train.optimizer.nesterov": BOOL,
+    "train.optimizer.no_decay_norm_bias": BOOL,
+    "train.schedule.name": Rule("str", choices=("exponential", "poly", "constant")),
+    "train.schedule.gamma": POSITIVE,
+    "train.schedule.power": Rule("number", lo=0),
+    "train.schedule.warmup_iters": INT0_NULL,
+    "train.schedule.warmup_epochs": INT0_NULL,
+    "train.schedule.warmup_ratio": FRACTION,
+    "train.schedule.min_lr_ratio": FRACTION,
+    "eval.batch_size": INT1_NULL,
+    "eval.precision": Rule("str", choices=("fp32", "bf16", "fp16", "amp", "fast", "fast_compile"), null=True),
+    "eval.test_after_train": BOOL,
+    "eval.num_workers": INT0_NULL,
+    "data.root": Rule("str", null=True),
+    "data.size": Rule("size", null=True),
+    "data.limit": INT1_NULL,
+    "data.num_workers": INT0_NULL,
+    "data.depth_mode": Rule("str", choices=("max", "metric", "inverse"), null=True),
+    "data.max_range_m": POSITIVE_NULL,
+    "data.near_m": POSITIVE_NULL,
+    "data.depth_scale_m": POSITIVE_NULL,
+    "model.name": Rule("str"),
+    "model.num_classes": INT1,
+    "model.encoder_depth": Rule("int", choices=(18, 34, 50, 101, 152)),
+    "model.embed_dim": INT1,
+    "model.contrastive_weight": Rule("number", lo=0),
+    "model.temperature": POSITIVE,
+    "model.pretrained": Rule("str", null=True),
+    "model.teacher_checkpoint": Rule("str", null=True),
+}
+
+_MISSING = object()
+
+
+def _lookup(cfg: Mapping[str, Any], dotted: str) -> Any:
+    node: Any = cfg
+    for part in dotted.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return _MISSING
+        node = node[part]
+    return node
+
+
+def check_value(key: str, value: Any, rule: Rule) -> None:
+    """One LusegError line naming `key` when `value` breaks `rule`."""
+    if not rule.accepts(value):
+        raise LusegError(f"{key}: expected {rule.expects()}, got {value!r} ({type(value).__name__})")
+
+
+def check_config(cfg: Any, rules: Mapping[str, Rule] = RULES) -> None:
+    """Check the keys of `rules` that `cfg` holds (module docstring); raise on the first bad one."""
+    if not isinstance(cfg, Mapping):
+        raise LusegError(f"config: expected a mapping, got {type(cfg).__name__}")
+    for key, rule in rules.items():
+        value = _lookup(cfg, key)
+        if value is not _MISSING:
+            check_value(key, value, rule)
+
+
+def check_device(requested: str | None) -> None:
+    """Refuse, in one line, a device this torch cannot use (`cuda` without CUDA, `cuda:3` of 1 GPU, `tpu`)."""
+    import torch
+
+    if requested in (None, "", "auto"):
+        return
+    try:
+        device = torch.device(requested)
+    except (RuntimeError, TypeError, ValueError):
+        raise LusegError(f"--device {requested}: unknown device (expected cpu, cuda or cuda:N)") from None
+    if device.type == "cpu":
+        return
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            why = "this torch is built without CUDA" if torch.version.cuda is None else "no GPU is visible"
+            raise LusegError(
+                f"--device {requested}: CUDA is not available ({why}, torch {torch.__version__})"
+            )
+        count = torch.cuda.device_count()
+        if device.index is not None and device.index >= count:
+            raise LusegError(f"--device {requested}: there {'is' if count == 1 else 'are'} {count} GPU(s)")
+        return
+    if device.type == "mps" and torch.backends.mps.is_available():
+        return
+    usable = "cpu, cuda" if torch.cuda.is_available() else "cpu"
+    raise LusegError(f"--device {requested}: this torch cannot run on {device.type} (usable: {usable})")
