@@ -396,7 +396,7 @@ class BenchOptions:
     warmup: int = 2
     device: str = "cpu"
     profile: str = "paper"
-    recipe: str = "reference"
+    recipe: str | None = None
     overrides: tuple[str, ...] = ()
     seed: int = 0
     note: str | None = None  # free text stored in every row (e.g. "machine busy: other jobs running")
@@ -431,7 +431,7 @@ def bench_model(
         "model": label,
         "model_config": cfg["model"],
         "profile": opts.profile,
-        "recipe": opts.recipe,
+        "recipe": cfg["recipe"],
         "overrides": list(model_overrides),
         "size": list(size),
         "batch": opts.batch,
@@ -675,7 +675,9 @@ def register(commands: Any) -> None:
     )
     p.add_argument("--profile", default="paper", help="profile (default: paper = the reference settings)")
     p.add_argument(
-        "--recipe", default="reference", help="recipe name from the model YAML (default: reference)"
+        "--recipe",
+        default=None,
+        help="recipe name from the model YAML (default: the profile's, else reference)",
     )
     p.add_argument("--size", help="input HxW, multiples of 32 (default: the profile's data.size)")
     p.add_argument("--batch", type=int, default=None, help="batch size (default 1)")

@@ -88,7 +88,8 @@ def bench_train(args: argparse.Namespace) -> list[dict[str, Any]]:
                 )
             median = statistics.median(times)
             row = {
-                "model": name, "profile": args.profile, "size": list(size), "batch": batch_size,
+                "model": name, "profile": args.profile, "recipe": cfg["recipe"], "size": list(size),
+                "batch": batch_size, "threads": torch.get_num_threads(),
                 "precision": precision, "channels_last": args.channels_last, "steps": args.steps,
                 "median_step_s": median, "train_images_per_s": batch_size / median,
                 "step_seconds": times, "peak_mem_mb": mem.peak_mb, "peak_mem_kind": mem.kind,
@@ -120,7 +121,7 @@ def register(commands: Any) -> None:
     )
     p.add_argument("--model", default="luseg", help="model config names, comma-separated")
     p.add_argument("--profile", default="paper")
-    p.add_argument("--recipe", default="reference")
+    p.add_argument("--recipe", default=None, help="recipe (default: the profile's, else reference)")
     p.add_argument("--size", default=None, help="HxW (default: the profile's data.size)")
     p.add_argument("--batch", type=int, default=None, help="batch size (default: the recipe's)")
     p.add_argument("--precision", default="fp32,bf16", help=f"comma-separated from {', '.join(PRECISIONS)}")

@@ -73,7 +73,7 @@ def run(args: argparse.Namespace) -> int:
     model_cfg = cfg.get("model")
     if not isinstance(model_cfg, Mapping) or "name" not in model_cfg:
         raise LusegError(f"experiments/models/{args.model}.yaml: no model: {{name: ...}} section")
-    print(report(args.model, args.profile, args.recipe, build_meta(model_cfg)))
+    print(report(args.model, args.profile, cfg["recipe"], build_meta(model_cfg)))
     return 0
 
 
@@ -82,7 +82,9 @@ def register(commands: Any) -> None:
     p.add_argument("model", help="model config name (experiments/models/<MODEL>.yaml)")
     p.add_argument("--profile", default="paper", help="profile (default: paper = the reference settings)")
     p.add_argument(
-        "--recipe", default="reference", help="recipe name from the model YAML (default: reference)"
+        "--recipe",
+        default=None,
+        help="recipe name from the model YAML (default: the profile's, else reference)",
     )
     p.add_argument("--set", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                    help="config overrides (several per flag, and the flag repeatable, as for train)")  # fmt: skip

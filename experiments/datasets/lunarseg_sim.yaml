@@ -22,9 +22,9 @@ profiles:
   smoke:                      # seconds: the smoke profile reads the first 8 names of each split
     root: data/lunarseg-smoke
     simulate: {frames: 48, size: 96x64, seed: 0}
-  cpu:                        # the default of nox -s reproduce_tables; frames at the training size
-    root: data/lunarseg-sim
-    simulate: {frames: 600, size: 128x96, seed: 0}
+  cpu:                        # the default of nox -s reproduce_tables; frames at the training size (96x128
+    root: data/lunarseg-sim   # HxW: no resampling of labels), 16-frame trajectories: 50 terrains, not 9
+    simulate: {frames: 800, size: 128x96, seed: 0, frames_per_terrain: 16}
   paper:                      # the paper's size (LunarSeg: 5143 frames at 640x480); its own folder, so a
     root: data/lunarseg-sim-640   # cpu-sized dataset is never trained at 480x640
     simulate: {frames: 5143, size: 640x480, seed: 0}
