@@ -347,7 +347,9 @@ def _entries(spec: SweepSpec, profile: str, args: Mapping[str, Any], experiments
     """(manifest rows with configs, dataset description, root) of a training sweep: seed × row × recipe."""
     dataset, data, root = _data_overrides(spec, profile, args, experiments)
     out = []
-    seeds = list(dict.fromkeys([*spec.seeds_for(profile), *(s for r in spec.rows for s in r.seeds.get(profile, []))]))
+    seeds = list(
+        dict.fromkeys([*spec.seeds_for(profile), *(s for r in spec.rows for s in r.seeds.get(profile, []))])
+    )
     for seed in seeds:
         for row in spec.rows:
             if seed not in row.seeds.get(profile, spec.seeds_for(profile)):
