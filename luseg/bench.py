@@ -52,7 +52,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from luseg.config import parse_overrides, resolve
 from luseg.errors import LusegError
 from luseg.fast import CudaGraphModel, graph_digest, make_fast, parity, probe_batch
-from luseg.hardware import cpu_name, native_bf16
+from luseg.hardware import cpu_features, cpu_name, native_bf16
 from luseg.models.registry import build_model
 from luseg.params import build_meta
 from luseg.runs import write_json
@@ -181,6 +181,7 @@ def hardware(device: torch.device) -> dict[str, Any]:
     cuda = device.type == "cuda"
     return {
         "cpu": cpu_name(),
+        "cpu_flags": cpu_features(),
         "cpu_cores": os.cpu_count(),
         "physical_cores": caps.get("num_physical_cores"),
         "cpu_capability": torch.backends.cpu.get_cpu_capability(),

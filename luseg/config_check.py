@@ -163,6 +163,14 @@ RULES: dict[str, Rule] = {
     "model.temperature": POSITIVE,
     "model.pretrained": Rule("str", null=True),
     "model.teacher_checkpoint": Rule("str", null=True),
+    # the loss / decoder switches of the cpu recipes (issue 11)
+    "model.lovasz_weight": Rule("number", lo=0),
+    "model.ce_weight": Rule("number", lo=0),
+    "model.head_bias": BOOL,
+    "model.upsample_init": Rule("str", choices=("default", "icnr")),
+    "model.stem_skip_width": Rule("int", lo=4, null=True),
+    "model.encoder_width": Rule("number", lo=0, hi=1, lo_open=True),
+    "model.logits_bn_relu": BOOL,
 }
 
 _MISSING = object()

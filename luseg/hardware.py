@@ -23,6 +23,16 @@ def cpu_flags() -> set[str]:
     return set()
 
 
+# The flags that decide which fast path a CPU gets (bf16 / int8 matrix units), in the order printed.
+RELEVANT_FLAGS = ("avx2", "avx512f", "avx512_vnni", "avx_vnni", "avx512_bf16", "amx_bf16", "amx_int8")
+
+
+def cpu_features() -> list[str]:
+    """The relevant flags (RELEVANT_FLAGS) this CPU has, e.g. ['avx2'] or ['avx2', 'avx512f', 'avx512_vnni']."""
+    flags = cpu_flags()
+    return [f for f in RELEVANT_FLAGS if f in flags]
+
+
 def native_bf16(device: torch.device | str = "cpu") -> bool:
     """True where bf16 matrix work is native: a CUDA GPU with bf16, or a CPU with AMX-bf16 / AVX512-bf16."""
     device = torch.device(device)

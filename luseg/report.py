@@ -44,6 +44,7 @@ from luseg.atomic import atomic_write
 from luseg.config import config_hash, profile_recipe
 from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
 from luseg.errors import LusegError
+from luseg.hardware import RELEVANT_FLAGS
 from luseg.metrics import (
     SplitCounts,
     bootstrap_miou,
@@ -470,6 +471,8 @@ def hardware_line(envs: Iterable[Mapping[str, Any]]) -> str:
             text += f", {env['threads']} threads"
         if env.get("cpu_count") is not None:
             text += f", {env['cpu_count']} CPUs"
+        if env.get("cpu_flags") is not None and env.get("device") == "cpu":
+            text += f", flags {' '.join(env['cpu_flags']) or 'none of ' + '/'.join(RELEVANT_FLAGS[:3])}"
         if env.get("world_size", 1) not in (1, None):
             text += f", {env['world_size']} processes"
         text += f"; torch {env.get('torch') or '?'})"
@@ -834,7 +837,8 @@ class BenchRow:
         if isinstance(hw, Mapping):
             for key in ("device_name", "name", "gpu", "cpu", "processor"):
                 if hw.get(key):
-                    return str(hw[key])
+                    flags = hw.get("cpu_flags") if key == "cpu" else None
+                    return str(hw[key]) + (f" [{' '.join(flags) or 'no AVX2'}]" if flags is not None else "")
             return ", ".join(f"{k} {v}" for k, v in sorted(hw.items()) if isinstance(v, str | int | float))
         return str(hw or self.row.get("device_name") or "not recorded")
 

@@ -41,7 +41,7 @@ import yaml
 from luseg.atomic import atomic_write, remove_stale_temporaries
 from luseg.config import config_hash, dump_yaml
 from luseg.errors import LusegError
-from luseg.hardware import cpu_name
+from luseg.hardware import cpu_features, cpu_name
 from luseg.nn.weights import load_error
 
 try:
@@ -332,6 +332,7 @@ def environment(device: torch.device, world_size: int = 1) -> dict[str, Any]:
         "device_name": torch.cuda.get_device_name(device) if cuda else cpu_name(),
         "threads": torch.get_num_threads(),
         "cpu_count": os.cpu_count(),
+        "cpu_flags": cpu_features(),
         "world_size": world_size,
         "host": socket.gethostname(),
         "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),

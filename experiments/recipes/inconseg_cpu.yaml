@@ -2,7 +2,7 @@
 #   train.*                 AdamW 2e-3 + linear warm-up / poly decay, batch 8, fp32 (the reference's SGD
 #                           0.01 x0.95/epoch never anneals in a few epochs)
 #   model.lovasz_weight     1 (Lovász on the final map beside its CE: plain CE let rocks vanish, IoU 0)
-#   model.logits_bn_relu    false;  model.upsample_init icnr;  model.stem_skip_width 32
+#   model.logits_bn_relu    false;  model.upsample_init icnr;  model.stem_skip_width 16;  model.encoder_width 0.5
 #   data.depth_mode         inverse
 train:
   epochs: 6

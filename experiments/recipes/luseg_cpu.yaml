@@ -2,7 +2,7 @@
 # from luseg_stage2_reference.yaml, the same switches as luseg_stage1_cpu.yaml:
 #   train.*                 AdamW 2e-3 + linear warm-up / poly decay, batch 8 (NT-Xent: 7 negatives), fp32
 #   model.lovasz_weight/ce_weight   Lovász + CE;  model.logits_bn_relu false, model.head_bias true
-#   model.upsample_init     icnr;  model.stem_skip_width 32;  data.depth_mode inverse
+#   model.upsample_init     icnr;  model.stem_skip_width 16;  model.encoder_width 0.5;  data.depth_mode inverse
 # CDFM itself (λ = 1, τ = 0.5, contrast source depth) is the paper's.
 train:
   epochs: 6

@@ -3,8 +3,12 @@
 #   model.lovasz_weight/ce_weight   Lovász + CE (Lovász alone rewards "rock everywhere" from random init)
 #   model.logits_bn_relu    false, model.head_bias true (a linear head that can learn class priors)
 #   model.upsample_init     icnr (no checkerboard from the stride-2 transposed convs at init)
-#   model.stem_skip_width   32 (the reference's 128 is wider than ResNet-18's layer1; halves a step)
+#   model.stem_skip_width   16 (the reference's 128 at every depth is wider than ResNet-18's layer1)
 #   data.depth_mode         inverse (near field spread over [0.1, 1]; sky = 0)
+#   model.encoder_width     0.5 (half-width ResNet-18: a step costs ~1/3, so 6 epochs fit the budget)
+# Pilots (luseg_rgb, seed 0, LunarSeg-sim 800 frames at 96x128, 2026-12-17, AMD EPYC 2 cores, AVX2 only):
+#   full-width ResNet-18 + stem 32, 2 threads: 10 img/s; half width, 1 thread: 20.6 img/s per process;
+#   best val mIoU after 6 epochs: AdamW 2e-3 27.5, AdamW 4e-3 26.3 (the old cpu profile: 14.0 test mIoU).
 train:
   epochs: 6
   batch_size: 8
