@@ -38,7 +38,7 @@ def build_for_training(cfg: dict[str, Any], tmp: Path) -> torch.nn.Module:
     """The run's model; a Stage II model gets a (random) Stage I teacher file, as the trainer gives it."""
     model_cfg = dict(cfg["model"])
     if "teacher_checkpoint" in model_cfg:
-        teacher_cfg = {**resolve("luseg_rgb", cfg["profile"])["model"]}
+        teacher_cfg = {**resolve("luseg_rgb", cfg["profile"], cfg.get("recipe"))["model"]}
         teacher_cfg["encoder_depth"] = model_cfg.get("encoder_depth", teacher_cfg["encoder_depth"])
         path = tmp / "teacher.pt"
         torch.save(build_model(teacher_cfg).state_dict(), path)
