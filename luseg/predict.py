@@ -24,6 +24,7 @@ import torch.nn.functional as F
 
 from luseg import CLASS_COLORS
 from luseg.atomic import atomic_write
+from luseg.config_check import check_device
 from luseg.data import DATASETS, normalise
 from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
 from luseg.data.files import check_same_size, read_depth, read_rgb
@@ -134,6 +135,7 @@ def _cmd_predict(args: argparse.Namespace) -> int:
         raise LusegError("predict: nothing to write (give --out, --labels and/or --logits)")
     if args.logits is not None and args.logits.suffix.lower() != ".npy":
         raise LusegError(f"{args.logits}: logits must be written to a .npy file")  # before the forward
+    check_device(args.device)
     logits, view = run_frame(args.run, args.rgb, args.depth, args.checkpoint, args.precision, args.device)
     pred = class_ids(logits, view.shape[:2])
     if args.out is not None:

@@ -297,6 +297,10 @@ def test_devices_torch_does_not_have_are_one_line(setup, tmp_path, capsys):
         assert not (tmp_path / "run").exists()
     assert main(["evaluate", str(tmp_path), "--device", "tpu"]) == 2
     assert "unknown device" in one_error_line(capsys)
+    rgb, depth = tmp_path / "a.png", tmp_path / "b.png"  # never read: the device is checked first
+    predict = ["predict", "--run", str(tmp_path), "--rgb", str(rgb), "--depth", str(depth), "--labels"]
+    assert main([*predict, str(tmp_path / "p.png"), "--device", "tpu"]) == 2
+    assert "unknown device" in one_error_line(capsys)
     assert main(["evaluate", str(tmp_path), "--batch-size", "0", "--device", "cpu"]) == 2
     assert one_error_line(capsys).startswith("error: --batch-size: expected an integer >= 1, got 0")
 

@@ -3,6 +3,9 @@
 #                           fine-tuning rate for ImageNet ViT weights; here the ViT starts from random init)
 #   model.lovasz_weight     1 (Lovász beside CLFT's class-weighted CE)
 #   data.depth_mode         inverse
+# Pilots (seed 0, LunarSeg-sim 800 frames at 96x128, 2026-12-17, AMD EPYC 2 cores, AVX2 only): decoder
+#   width 128 -> 64 (experiments/models/clft.yaml) 4.6 -> 7.9 img/s per one-thread process; val mIoU 13.7
+#   after 5 of 6 epochs (a ViT-Ti from random init on 480 frames learns slowest of all).
 train:
   epochs: 6
   batch_size: 8

@@ -4,6 +4,8 @@
 #   model.lovasz_weight     1 (Lovász on the final map beside its CE: plain CE let rocks vanish, IoU 0)
 #   model.logits_bn_relu    false;  model.upsample_init icnr;  model.stem_skip_width 16;  model.encoder_width 0.5
 #   data.depth_mode         inverse
+# Throughput (luseg bench-train, 96x128, batch 8, one thread, 2026-12-17, AMD EPYC AVX2): 2.54 img/s with the
+#   reference structure, 12.30 with these switches.
 train:
   epochs: 6
   batch_size: 8

@@ -4,6 +4,9 @@
 #   model.lovasz_weight/ce_weight   Lovász + CE;  model.logits_bn_relu false, model.head_bias true
 #   model.upsample_init     icnr;  model.stem_skip_width 16;  model.encoder_width 0.5;  data.depth_mode inverse
 # CDFM itself (λ = 1, τ = 0.5, contrast source depth) is the paper's.
+# Throughput (luseg bench-train, 96x128, batch 8, one thread, teacher forward included, 2026-12-17, AMD
+#   EPYC AVX2): 1.81 img/s with the reference structure, 13.77 with these switches. Result at this budget
+#   (reports/tables/ablation.md): λ = 1 is 15.6 mIoU points below λ = 0 (the teachers reach ~22 mIoU).
 train:
   epochs: 6
   batch_size: 8

@@ -3,6 +3,9 @@
 #                           here the MiT starts from random init), warm-up 30 iterations then poly, batch 8
 #   model.lovasz_weight     1 (Lovász beside the main CE)
 #   data.depth_mode         inverse
+# Pilots (seed 0, LunarSeg-sim 800 frames at 96x128, 2026-12-17, AMD EPYC 2 cores, AVX2 only): E = 256 ->
+#   128 (experiments/models/potcrackseg.yaml) 5.5 -> 7.2 img/s per one-thread process; val mIoU 19.6 after 6
+#   epochs, 24 epochs: see README (the MiT from random init learns slowest of the CNN/MiT baselines).
 train:
   epochs: 6
   batch_size: 8
