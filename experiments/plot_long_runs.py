@@ -30,11 +30,13 @@ def curve(path: Path) -> tuple[list[int], list[float]]:
 
 
 def main(argv: list[str]) -> int:
-    out, specs = Path(argv[0]), [a.split("=", 1) for a in argv[1:]]
+    out, specs = Path(argv[0]), [a.rsplit("=", 1) for a in argv[1:]]  # labels may hold "="
     fig, ax = plt.subplots(figsize=(7, 4))
+    methods = list(dict.fromkeys(label.split(",")[0] for label, _ in specs))  # one colour per method
     for label, path in specs:
         x, y = curve(Path(path))
-        ax.plot(x, y, marker="o", markersize=3, label=label, linestyle="--" if "6 epochs" in label else "-")
+        ax.plot(x, y, marker="o", markersize=3, label=label, color=f"C{methods.index(label.split(',')[0])}",
+                linestyle="--" if "6 epochs" in label else "-")  # fmt: skip
     ax.set_xlabel("epoch")
     ax.set_ylabel("validation mIoU, percent")
     ax.set_title("cpu recipes: 6-epoch runs of the tables vs 24 epochs (seed 0)")
