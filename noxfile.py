@@ -65,11 +65,11 @@ def ddp_smoke(session: nox.Session) -> None:
     data, run = tmp / "toy", tmp / "runs" / "ddp" / "luseg_rgb"
     env = {"OMP_NUM_THREADS": "1"}
     torchrun = ("torchrun", "--standalone", "--nproc-per-node", "2")
-    session.run("python", "-m", "luseg.ddp_check", "make-data", str(data))
+    session.run("python", "-m", "luseg.training.ddp_check", "make-data", str(data))
     session.run(
         *torchrun,
         "-m",
-        "luseg.train",
+        "luseg.training.trainer",
         "--model",
         "luseg_rgb",
         "--profile",
@@ -84,8 +84,8 @@ def ddp_smoke(session: nox.Session) -> None:
         "data.size=[64,64]",
         env=env,
     )
-    session.run(*torchrun, "-m", "luseg.evaluate", str(run), "--split", "test", env=env)
-    session.run("python", "-m", "luseg.ddp_check", "verify", str(run), env=env)
+    session.run(*torchrun, "-m", "luseg.evaluation.evaluate", str(run), "--split", "test", env=env)
+    session.run("python", "-m", "luseg.training.ddp_check", "verify", str(run), env=env)
 
 
 @nox.session(default=False)

@@ -6,7 +6,7 @@ through here: into a temporary file beside the target, flushed and fsynced, then
 On any error the temporary file is removed and the old file is left as it was; one that a crash left
 behind (`.<name>.<random>.tmp`) is removed by `remove_stale_temporaries` when that run starts again
 (`luseg.runs.run_lock`). Files get the permissions of the process umask, like any other file it
-creates (`mkstemp` alone makes them 0600). (The simulator's frame writer, `data_tools.writer`, skips
+creates (`mkstemp` alone makes them 0600). (The simulator's frame writer, `data_tools.sim.writer`, skips
 the fsyncs on purpose: thousands of frames, regenerable.)
 """
 

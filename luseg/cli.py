@@ -17,17 +17,17 @@ from luseg.plugins import import_optional
 PROVIDERS = (
     "luseg.data.cli",
     "data_tools.cli",
-    "luseg.train",
-    "luseg.evaluate",
-    "luseg.params",
-    "luseg.predict",
-    "luseg.import_weights",
-    "luseg.sweep",
-    "luseg.report",
-    "luseg.bench",
-    "luseg.bench_train",
-    "luseg.viz",
-    "luseg.reproduce",
+    "luseg.training.trainer",
+    "luseg.evaluation.evaluate",
+    "luseg.runtime.params",
+    "luseg.evaluation.predict",
+    "luseg.interop.import_weights",
+    "luseg.experiment.sweep",
+    "luseg.report.tables",
+    "luseg.runtime.bench",
+    "luseg.runtime.bench_train",
+    "luseg.viz.viewer",
+    "luseg.experiment.reproduce",
 )
 
 Handler = Callable[[argparse.Namespace], int | None]

@@ -34,7 +34,7 @@ _FRAMES: dict[tuple[int, int, int], Path] = {}
 def simulator_frames(n: int = 12, size: tuple[int, int] = (64, 96)) -> Path:
     """`n` frames (H, W = `size`) from the project's lunar simulator, generated once per test session into a
     temporary folder (removed at exit), with an `all` split listing every frame."""
-    from data_tools.simulate import simulate
+    from data_tools.sim.simulate import simulate
 
     key = (n, *size)
     if key not in _FRAMES:

@@ -5,7 +5,7 @@
 
 The runs are fake but well formed: the confusion counts are drawn from a seeded generator (no training),
 and every file is written by the project's own writers (luseg.metrics.SplitCounts.save_npz,
-luseg.evaluate.summarise, luseg.runs.write_json, sweep-manifest layout of luseg.sweep). Contents:
+luseg.evaluation.evaluate.summarise, luseg.runs.write_json, sweep-manifest layout of luseg.experiment.sweep). Contents:
 - main: the four methods x seeds 0 and 1, plus LuSeg's Stage I teachers (luseg_rgb); CLFT seed 1 is
   started but not finished (no DONE), so the tables must show one CLFT seed and name the missing run;
 - ablation: depth only, RGB only (= the teachers, listed by path under ablation/ but stored in main/,
@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from luseg.atomic import atomic_write
-from luseg.evaluate import summarise
+from luseg.evaluation.evaluate import summarise
 from luseg.metrics import SplitCounts
 from luseg.runs import Run, run_id, write_json
 
@@ -62,7 +62,7 @@ ENV = {
 DATASET = {
     "key": "lunarseg_sim",
     "layout": "lunarseg",
-    # the scalar entries of the simulate.json that `luseg simulate` writes (data_tools/simulate.py)
+    # the scalar entries of the simulate.json that `luseg simulate` writes (data_tools/sim/simulate.py)
     "meta": {
         "clearance_m": 0.1,
         "dataset": "LunarSeg-sim",
@@ -151,7 +151,7 @@ def write_run(
 
 
 def manifest(name: str, table: str, rows: list[dict], dataset: dict | None = None, **extra) -> None:
-    body = {"schema": "luseg.sweep/1", "sweep": name, "table": table, "profile": PROFILE,
+    body = {"schema": "luseg.experiment.sweep/1", "sweep": name, "table": table, "profile": PROFILE,
             "file": f"experiments/sweeps/{name}.yaml", "seeds": [0, 1], "rows": rows, **extra}  # fmt: skip
     if dataset is not None:
         body["dataset"] = dataset
@@ -236,7 +236,7 @@ def make_runs() -> None:
 def make_expected() -> None:
     import tempfile
 
-    from luseg.report import write_report
+    from luseg.report.tables import write_report
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "reports"

@@ -1,4 +1,4 @@
-"""`luseg bench` (luseg.bench, issue 7 items 1 and 3): rows, cost columns, JSON file, CLI errors, parity route."""
+"""`luseg bench` (luseg.runtime.bench, issue 7 items 1 and 3): rows, cost columns, JSON file, CLI errors, parity route."""
 
 from __future__ import annotations
 
@@ -10,7 +10,12 @@ from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from luseg.atomic import atomic_torch_save
-from luseg.bench import (
+from luseg.cli import main
+from luseg.config import resolve
+from luseg.errors import LusegError
+from luseg.models import build_model
+from luseg.runs import Run
+from luseg.runtime.bench import (
     REQUIRED_KEYS,
     BenchOptions,
     PeakMemory,
@@ -20,12 +25,7 @@ from luseg.bench import (
     random_batch,
     run_bench,
 )
-from luseg.cli import main
-from luseg.config import resolve
-from luseg.ddp_check import write_toy_dataset
-from luseg.errors import LusegError
-from luseg.models import build_model
-from luseg.runs import Run
+from luseg.training.ddp_check import write_toy_dataset
 
 CPU = torch.device("cpu")
 

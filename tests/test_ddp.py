@@ -1,8 +1,8 @@
 """Data-parallel training and evaluation with 2 CPU processes (gloo, file:// rendezvous; tooling §6.1).
 
 `torch.multiprocessing.spawn` starts the ranks in-process (no port, no torchrun); each worker joins
-the group itself, so `luseg.distributed.setup()` picks up the existing group. The real torchrun path
-is `nox -s ddp_smoke` (luseg/ddp_check.py).
+the group itself, so `luseg.training.distributed.setup()` picks up the existing group. The real torchrun path
+is `nox -s ddp_smoke` (luseg/training/ddp_check.py).
 """
 
 from __future__ import annotations
@@ -24,12 +24,12 @@ from test_train import (
 )
 
 from luseg.data import build_dataset
-from luseg.ddp_check import write_toy_dataset
-from luseg.distributed import Dist, eval_indices
-from luseg.evaluate import count_split, load_run_model
+from luseg.evaluation.evaluate import count_split, load_run_model
 from luseg.metrics import SplitCounts
 from luseg.runs import Run
-from luseg.train import train
+from luseg.training.ddp_check import write_toy_dataset
+from luseg.training.distributed import Dist, eval_indices
+from luseg.training.trainer import train
 
 WORLD = 2
 

@@ -1,4 +1,4 @@
-"""Evaluation (luseg.evaluate) and single-frame prediction (luseg.predict): issue 4 item 7."""
+"""Evaluation (luseg.evaluation.evaluate) and single-frame prediction (luseg.evaluation.predict): issue 4 item 7."""
 
 from __future__ import annotations
 
@@ -17,12 +17,12 @@ from test_train import (
 from luseg import CLASS_COLORS
 from luseg.cli import main
 from luseg.data import build_dataset
-from luseg.ddp_check import write_toy_dataset
 from luseg.errors import LusegError
-from luseg.evaluate import evaluate_run, load_run_model, prepare_for_inference
+from luseg.evaluation.evaluate import evaluate_run, load_run_model, prepare_for_inference
 from luseg.metrics import SplitCounts
 from luseg.runs import Run, read_json
-from luseg.train import train
+from luseg.training.ddp_check import write_toy_dataset
+from luseg.training.trainer import train
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""`luseg import-weights` and `luseg predict --logits` (luseg/import_weights.py, luseg/predict.py; issue 12).
+"""`luseg import-weights` and `luseg predict --logits` (luseg/interop/import_weights.py, luseg/evaluation/predict.py; issue 12).
 
 Paper size: the mapping tables cover the reference classes' state_dict keys (shared/fixtures/reference_keys,
 ResNet-152 / MiT-B2) exactly, shape for shape, built on the meta device (no forward). Small sizes: our
@@ -21,11 +21,11 @@ import torch
 
 from luseg.cli import main
 from luseg.config import merge, resolve
-from luseg.ddp_check import write_toy_dataset
-from luseg.evaluate import inference_config, load_run_model
-from luseg.import_weights import MAPPINGS, map_state, reference_names
+from luseg.evaluation.evaluate import inference_config, load_run_model
+from luseg.interop.import_weights import MAPPINGS, map_state, reference_names
 from luseg.models.registry import build_model
 from luseg.runs import Run, read_json
+from luseg.training.ddp_check import write_toy_dataset
 
 _REPO = Path(__file__).resolve().parents[1]
 KEYS = next(
@@ -211,8 +211,8 @@ def test_cli_import_then_predict_logits_reproduce_the_forward(released, tmp_path
 
 
 def test_imported_run_is_evaluated_and_reported_like_a_trained_run(released, tmp_path, capsys):
-    from luseg.report import build_tables
-    from luseg.viz import label_configs
+    from luseg.report.tables import build_tables
+    from luseg.viz.viewer import label_configs
 
     path, _, _ = released
     runs = tmp_path / "runs"

@@ -20,15 +20,15 @@ import torch
 import yaml
 from conftest import TinyRGBD
 
-import luseg.train
+import luseg.training.trainer
 from luseg.cli import main
 from luseg.config import resolve
-from luseg.config_check import check_config
-from luseg.ddp_check import write_toy_dataset
+from luseg.config_schema import check_config
 from luseg.errors import LusegError
 from luseg.models.registry import register_model
 from luseg.runs import Run, RunBusy, run_lock
-from luseg.train import TrainingInterrupted, train
+from luseg.training.ddp_check import write_toy_dataset
+from luseg.training.trainer import TrainingInterrupted, train
 
 try:
     register_model("gated_tiny")(TinyRGBD)  # the driver's model, without the gate
@@ -259,16 +259,16 @@ def test_after_a_failed_first_attempt_the_corrected_rerun_starts(setup, tmp_path
     assert main(train_args(exp, run, "train.epochs=-1")) == 2
     capsys.readouterr()
     # A failure after set-up, in epoch 1 of a first attempt, leaves nothing either.
-    real = luseg.train.train_epoch
+    real = luseg.training.trainer.train_epoch
 
     def fail(*a, **k):
         raise LusegError("deliberate failure in epoch 1")
 
-    monkeypatch.setattr(luseg.train, "train_epoch", fail)
+    monkeypatch.setattr(luseg.training.trainer, "train_epoch", fail)
     assert main(train_args(exp, run, "train.optimizer.lr=0.5")) == 2
     assert "error: deliberate failure in epoch 1" in capsys.readouterr().err.splitlines()
     assert sorted(p.name for p in run.iterdir()) == [".lock"]
-    monkeypatch.setattr(luseg.train, "train_epoch", real)
+    monkeypatch.setattr(luseg.training.trainer, "train_epoch", real)
     assert main(train_args(exp, run, "train.epochs=1", "eval.test_after_train=false")) == 0
     assert Run(run).is_done() and len(Run(run).read_metrics()) == 1
 

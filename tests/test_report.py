@@ -1,4 +1,4 @@
-"""Tables I–V from run artefacts (luseg.report; issue 6 item 3, DESIGN §3.8).
+"""Tables I–V from run artefacts (luseg.report.tables; issue 6 item 3, DESIGN §3.8).
 
 The golden test rebuilds the tables from the fixture runs folder tests/fixtures/runs (written by
 tests/make_report_fixture.py) and compares them byte for byte with tests/fixtures/expected/. The other
@@ -21,7 +21,7 @@ import pytest
 from luseg.cli import main as cli_main
 from luseg.errors import LusegError
 from luseg.metrics import SplitCounts, bootstrap_miou, compute_metrics
-from luseg.report import TABLES, build_tables, markdown_table, write_report
+from luseg.report.tables import TABLES, build_tables, markdown_table, write_report
 
 HERE = Path(__file__).resolve().parent
 FIXTURE = HERE / "fixtures" / "runs"
@@ -216,7 +216,7 @@ def test_luseg_report_cli_and_python_m_write_tables_and_figures(tmp_path, capsys
     for name in ("main.md", "runtime.csv"):
         assert (out / "tables" / name).read_bytes() == (EXPECTED / name).read_bytes()
     rc = subprocess.run(
-        [sys.executable, "-m", "luseg.report", "--runs", str(FIXTURE), "--out", str(tmp_path / "m"),
+        [sys.executable, "-m", "luseg.report.tables", "--runs", str(FIXTURE), "--out", str(tmp_path / "m"),
          "--profile", "smoke", "--no-figures"],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
@@ -227,7 +227,7 @@ def test_luseg_report_cli_and_python_m_write_tables_and_figures(tmp_path, capsys
 
 
 def test_metric_means_skip_nan_seeds():
-    from luseg.report import cell, mean_std
+    from luseg.report.tables import cell, mean_std
 
     assert cell([0.5, math.nan]) == "50.00"
     assert cell([]) == "n/a"

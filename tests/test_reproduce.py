@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from luseg.cli import main
-from luseg.reproduce import reproduce
+from luseg.experiment.reproduce import reproduce
 
 METHODS = ("PotCrackSeg", "CLFT", "InconSeg", "LuSeg")
 ABLATION = ("Depth only", "RGB only", "no CDFM", "contrast source rgb")

@@ -13,8 +13,8 @@ import cv2
 import numpy as np
 import pytest
 
-from data_tools import plan as planning
-from data_tools.scenes import load_presets
+from data_tools.sim import plan as planning
+from data_tools.sim.scenes import load_presets
 from luseg.cli import main
 
 # A small terrain and image keep every run to seconds; the rules exercised are those of the full size.

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from data_tools import scenes
-from data_tools.camera import Intrinsics, Pose, camera_pose
-from data_tools.render import range_samples, render
-from data_tools.terrain import Terrain, flat_tile
+from data_tools.sim import scenes
+from data_tools.sim.camera import Intrinsics, Pose, camera_pose
+from data_tools.sim.render import range_samples, render
+from data_tools.sim.terrain import Terrain, flat_tile
 
 RENDER = scenes.load_presets()["defaults"]["render"]
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from data_tools import craters, labels, scenes
-from data_tools.camera import Intrinsics, Pose
-from data_tools.landscape import planted_terrain
-from data_tools.render import render
+from data_tools.sim import craters, labels, scenes
+from data_tools.sim.camera import Intrinsics, Pose
+from data_tools.sim.landscape import planted_terrain
+from data_tools.sim.render import render
 
 RENDER = scenes.load_presets()["defaults"]["render"]
 INTR = Intrinsics.from_fov(320, 240, 90.0)
@@ -97,7 +97,7 @@ def test_rock_inside_crater_is_positive_and_shadows_keep_labels():
     label, rock_px, _ = labels.label_frame(geom, t)
     on_rock = rock_px == 1
     assert (label.reshape(-1)[geom.index][on_rock] == labels.POSITIVE).mean() > 0.8
-    from data_tools import photometry
+    from data_tools.sim import photometry
 
     sh = photometry.shade(geom, t, INTR.fx, scenes.load_presets()["defaults"]["photometry"])
     cls = label.reshape(-1)[geom.index]

@@ -5,10 +5,10 @@ from itertools import pairwise
 import numpy as np
 import pytest
 
-from data_tools import photometry, scenes
-from data_tools.camera import Intrinsics, Pose
-from data_tools.render import render
-from data_tools.terrain import Terrain, flat_tile
+from data_tools.sim import photometry, scenes
+from data_tools.sim.camera import Intrinsics, Pose
+from data_tools.sim.render import render
+from data_tools.sim.terrain import Terrain, flat_tile
 
 DEFAULTS = scenes.load_presets()["defaults"]
 INTR = Intrinsics.from_fov(160, 120, 90.0)

@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from data_tools.shadows import lit_fraction
-from data_tools.terrain import remap_points
+from data_tools.sim.shadows import lit_fraction
+from data_tools.sim.terrain import remap_points
 
 TEXEL = 0.025
 N = 640

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from data_tools import craters, rocks
-from data_tools.terrain import relief
+from data_tools.sim import craters, rocks
+from data_tools.sim.terrain import relief
 
 
 def rms_diff(h: np.ndarray, lag: int) -> float:

@@ -1,4 +1,4 @@
-"""Sweeps (luseg.sweep; issue 6 item 2, DESIGN §3.6-3.7, tooling spec §6.2).
+"""Sweeps (luseg.experiment.sweep; issue 6 item 2, DESIGN §3.6-3.7, tooling spec §6.2).
 
 Plan tests expand the project's real sweep files (no training). Execution tests train tiny registered
 models for real on a toy LunarSeg-layout dataset in tmp_path: a plain model, a "student" that needs it
@@ -18,11 +18,18 @@ import pytest
 from conftest import TinyRGBD
 
 from luseg.config import EXPERIMENTS, resolve
-from luseg.ddp_check import write_toy_dataset
 from luseg.errors import LusegError
+from luseg.experiment.sweep import (
+    build_plan,
+    format_plan,
+    parse_shard,
+    run_sweep,
+    select_shard,
+    simulate_command,
+)
 from luseg.models.registry import register_model
 from luseg.runs import Run, run_id
-from luseg.sweep import build_plan, format_plan, parse_shard, run_sweep, select_shard, simulate_command
+from luseg.training.ddp_check import write_toy_dataset
 
 SWEEPS = EXPERIMENTS / "sweeps"
 

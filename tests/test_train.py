@@ -1,4 +1,4 @@
-"""The generic trainer (luseg.train), optimizers and schedules (luseg.optim): issue 4 items 5-6.
+"""The generic trainer (luseg.training.trainer), optimizers and schedules (luseg.training.optim): issue 4 items 5-6.
 
 A tiny registered model (one conv + BN + dropout + 1x1 head, cross-entropy) trains on a toy
 LunarSeg-layout dataset written to tmp, so every test trains for real in about a second. The helpers
@@ -21,14 +21,14 @@ import yaml
 from torch import nn
 
 import luseg.atomic
-import luseg.train
+import luseg.training.trainer
 from luseg.config import resolve
-from luseg.ddp_check import write_toy_dataset
 from luseg.errors import LusegError
 from luseg.models.registry import register_model
-from luseg.optim import build_optimizer, build_scheduler, lr_factor, param_groups
 from luseg.runs import Run, run_id
-from luseg.train import TrainingInterrupted, train
+from luseg.training.ddp_check import write_toy_dataset
+from luseg.training.optim import build_optimizer, build_scheduler, lr_factor, param_groups
+from luseg.training.trainer import TrainingInterrupted, train
 
 # --- shared helpers ---------------------------------------------------------------------------------
 
@@ -187,13 +187,13 @@ def test_best_checkpoint_is_chosen_on_validation_never_test(setup, tmp_path, mon
         experiments, **{"train.epochs": 6, "train.optimizer.lr": 1.0, "train.schedule.gamma": 0.9}
     )
     calls: list[tuple[str, bool]] = []
-    real = luseg.train.count_split
+    real = luseg.training.trainer.count_split
 
     def spy(model, dataset, **kw):
         calls.append((dataset.split, (tmp_path / "run" / "DONE").exists()))
         return real(model, dataset, **kw)
 
-    monkeypatch.setattr(luseg.train, "count_split", spy)
+    monkeypatch.setattr(luseg.training.trainer, "count_split", spy)
     run = Run(train(cfg, tmp_path / "run", experiments=experiments))
     # Validation after every epoch; the test split exactly once, after training, before DONE.
     assert [c[0] for c in calls] == ["validation"] * 6 + ["test"] and not any(done for _, done in calls)
@@ -251,14 +251,14 @@ def test_resume_is_bitwise_equal_to_an_uninterrupted_run(setup, tmp_path):
 
 def test_a_signal_while_saving_waits_until_the_checkpoint_is_written(setup, tmp_path, monkeypatch):
     experiments, _ = setup
-    real = luseg.train.atomic_torch_save
+    real = luseg.training.trainer.atomic_torch_save
 
     def save_with_signal(obj, path):
         if Path(path).name == "last.pt" and obj["epoch"] == 2:
             os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C arrives while epoch 2 is being saved
         real(obj, path)
 
-    monkeypatch.setattr(luseg.train, "atomic_torch_save", save_with_signal)
+    monkeypatch.setattr(luseg.training.trainer, "atomic_torch_save", save_with_signal)
     with pytest.raises(TrainingInterrupted, match="holds the end of epoch 2/3"):
         train(tiny_config(experiments), tmp_path / "run", experiments=experiments)
     run = Run(tmp_path / "run")
@@ -303,16 +303,16 @@ def test_cli_train_and_ctrl_c_exit_code(setup, tmp_path, monkeypatch, capsys):
     experiments, data = setup
     args = ["train", "--model", "tiny", "--profile", "tiny", "--data", str(data), "--out", str(tmp_path / "run"),
             "--experiments", str(experiments), "--set", "train.epochs=1", "eval.test_after_train=false"]  # fmt: skip
-    real_epoch = luseg.train.train_epoch
+    real_epoch = luseg.training.trainer.train_epoch
 
     def ctrl_c(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(luseg.train, "train_epoch", ctrl_c)
+    monkeypatch.setattr(luseg.training.trainer, "train_epoch", ctrl_c)
     assert main(args) == 130
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("interrupted: ") and "rerun the same command" in err[-1]
-    monkeypatch.setattr(luseg.train, "train_epoch", real_epoch)
+    monkeypatch.setattr(luseg.training.trainer, "train_epoch", real_epoch)
     assert main(args) == 0
     run = Run(tmp_path / "run")
     assert run.is_done() and not run.eval_json("test").exists()  # the switch turned the test evaluation off
@@ -385,9 +385,9 @@ def test_schedules():
 
 
 def test_luseg_trains_its_stage1_teacher_first_then_reuses_it(tmp_path, capsys):
-    from luseg.evaluate import inference_config
+    from luseg.evaluation.evaluate import inference_config
     from luseg.models.registry import build_model
-    from luseg.train import stage1_config, teacher_from_run
+    from luseg.training.trainer import stage1_config, teacher_from_run
 
     data = write_toy_dataset(tmp_path / "toy", n_train=4, n_val=2, n_test=2, size=(32, 32))
     small = {"data.root": str(data), "data.size": [32, 32], "train.batch_size": 2, "eval.batch_size": 2}

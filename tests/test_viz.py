@@ -1,4 +1,4 @@
-"""`luseg view` and its logging functions (luseg.viz; issue 6 item 5, tooling spec §1.6).
+"""`luseg view` and its logging functions (luseg.viz.viewer; issue 6 item 5, tooling spec §1.6).
 
 Headless: recordings are written to tmp, read back with `rerun.chunk.RrdReader` and checked with
 `rerun rrd verify`; the viewer is never spawned. The end-to-end test trains two tiny registered
@@ -24,13 +24,13 @@ from rerun.chunk import RrdReader
 import luseg.cli
 from luseg import CLASS_COLORS
 from luseg.config import resolve
-from luseg.ddp_check import write_toy_dataset
 from luseg.errors import LusegError
 from luseg.metrics import ConfusionMatrix
 from luseg.models.registry import register_model
 from luseg.runs import Run
-from luseg.train import train
-from luseg.viz import (
+from luseg.training.ddp_check import write_toy_dataset
+from luseg.training.trainer import train
+from luseg.viz.viewer import (
     ERROR_CLASSES,
     Frame,
     curve_points,

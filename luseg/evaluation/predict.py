@@ -1,0 +1,171 @@
+"""`luseg predict`: one RGB-D frame through a trained run, saved as a colour overlay (DESIGN §3.9).
+
+The frame is prepared exactly as the run's dataset prepares its samples (luseg.data: the same PNG
+validation, resize to the run's `data.size`, depth normalisation of the run's `depth_mode`), the
+prediction (argmax of the logits) is resized back to the input image size with nearest neighbour,
+and obstacle pixels are blended with the paper's palette (luseg.CLASS_COLORS: negative (0,163,226),
+positive (173,69,31)); background pixels keep the RGB, since its palette colour is black.
+
+`--logits FILE.npy` saves the float32 logits [C, H, W] before softmax at the input image size: as the
+model computes them when the run's `data.size` is the input size (no resampling at all, e.g. an imported
+run at 480x640 on 640x480 PNGs), else bilinearly resized (align_corners False) from the run's size.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from luseg import CLASS_COLORS
+from luseg.atomic import atomic_write
+from luseg.config_schema import check_device
+from luseg.data import DATASETS, normalise
+from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
+from luseg.data.files import check_same_size, read_depth, read_rgb
+from luseg.data.sample import make_item
+from luseg.data.transforms import resize_nearest, resize_rgb
+from luseg.errors import LusegError
+from luseg.evaluation.evaluate import PRECISIONS, load_run_model, prepare_for_inference
+from luseg.runs import Run
+
+
+def frame_item(rgb_path: Path, depth_path: Path, data_cfg: dict) -> tuple[dict, np.ndarray]:
+    """(a one-sample batch prepared like the run's dataset, the original uint8 RGB [H,W,3])."""
+    rgb = read_rgb(rgb_path)
+    depth = read_depth(depth_path)
+    check_same_size(rgb_path, rgb.shape, {depth_path: depth})
+    size = tuple(data_cfg["size"]) if data_cfg.get("size") else None
+    kind = data_cfg.get("dataset", "lunarseg")
+    if kind not in DATASETS:
+        raise LusegError(f"data.dataset {kind!r} of the run is not one of {', '.join(DATASETS)}")
+    # The layout class knows the metres-per-code of its depth PNGs; ask it without reading a split.
+    layout = DATASETS[kind].__new__(DATASETS[kind])
+    layout.depth_scale_override = data_cfg.get("depth_scale_m")
+    x = resize_rgb(rgb.astype(np.float32) / np.float32(np.iinfo(rgb.dtype).max), size)
+    d = normalise(
+        resize_nearest(depth, size),
+        data_cfg.get("depth_mode") or "max",
+        scale_m=layout.depth_scale_m(depth.dtype),
+        max_range_m=float(data_cfg.get("max_range_m") or DEFAULT_MAX_RANGE_M),
+        near_m=float(data_cfg.get("near_m") or DEFAULT_NEAR_M),
+    )
+    label = np.zeros(x.shape[:2], np.int64)  # unused; keeps the item contract
+    item = make_item(x, d, label, name=rgb_path.stem, scene="", dataset=kind)
+    batch = {k: (v[None] if isinstance(v, torch.Tensor) else [v]) for k, v in item.items()}
+    view = rgb if rgb.dtype == np.uint8 else (rgb / 257).astype(np.uint8)
+    return batch, view
+
+
+def overlay(rgb: np.ndarray, pred: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+    """RGB uint8 [H,W,3] with each obstacle class blended in its palette colour."""
+    palette = np.array(CLASS_COLORS, dtype=np.float32)
+    out = rgb.astype(np.float32)
+    obstacle = pred > 0
+    out[obstacle] = (1 - alpha) * out[obstacle] + alpha * palette[pred[obstacle]]
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def run_frame(
+    run_dir: str | Path,
+    rgb_path: str | Path,
+    depth_path: str | Path,
+    checkpoint: str = "best",
+    precision: str = "fp32",
+    device: str = "cpu",
+) -> tuple[torch.Tensor, np.ndarray]:
+    """(float32 logits [1, C, h, w] at the run's data.size, the input RGB as uint8 [H, W, 3])."""
+    model, cfg, _ = load_run_model(Run(run_dir), checkpoint, device)
+    batch, view = frame_item(Path(rgb_path), Path(depth_path), cfg["data"])
+    return prepare_for_inference(model, precision)(batch), view
+
+
+def class_ids(logits: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
+    """Argmax at the model's size, then nearest-neighbour to `size`: uint8 [H, W]."""
+    return resize_nearest(logits.argmax(1)[0].to(torch.uint8).cpu().numpy(), size)
+
+
+def logits_at(logits: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
+    """float32 [C, H, W] at `size`: unchanged when the sizes agree, else bilinear (align_corners False)."""
+    if tuple(logits.shape[-2:]) != tuple(size):
+        logits = F.interpolate(logits.float(), size=tuple(size), mode="bilinear", align_corners=False)
+    return logits[0].float().cpu().numpy()
+
+
+def predict_frame(
+    run_dir: str | Path,
+    rgb_path: str | Path,
+    depth_path: str | Path,
+    checkpoint: str = "best",
+    precision: str = "fp32",
+    device: str = "cpu",
+) -> tuple[np.ndarray, np.ndarray]:
+    """(class ids [H,W] uint8 at the input image size, the overlay image [H,W,3] uint8 RGB)."""
+    logits, view = run_frame(run_dir, rgb_path, depth_path, checkpoint, precision, device)
+    pred = class_ids(logits, view.shape[:2])
+    return pred, overlay(view, pred)
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    if path.suffix.lower() != ".png":
+        raise LusegError(f"{path}: output must be a .png file")
+    if image.ndim == 3:
+        image = image[:, :, ::-1]  # OpenCV writes BGR
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(image))
+    if not ok:
+        raise LusegError(f"{path}: could not encode the PNG")
+    atomic_write(path, data.tobytes())
+
+
+def write_npy(path: Path, array: np.ndarray) -> None:
+    if path.suffix.lower() != ".npy":
+        raise LusegError(f"{path}: logits must be written to a .npy file")
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=False)
+    atomic_write(path, buffer.getvalue())
+
+
+def _cmd_predict(args: argparse.Namespace) -> int:
+    if args.out is None and args.labels is None and args.logits is None:
+        raise LusegError("predict: nothing to write (give --out, --labels and/or --logits)")
+    if args.logits is not None and args.logits.suffix.lower() != ".npy":
+        raise LusegError(f"{args.logits}: logits must be written to a .npy file")  # before the forward
+    check_device(args.device)
+    logits, view = run_frame(args.run, args.rgb, args.depth, args.checkpoint, args.precision, args.device)
+    pred = class_ids(logits, view.shape[:2])
+    if args.out is not None:
+        write_png(args.out, overlay(view, pred))
+    if args.labels is not None:
+        write_png(args.labels, pred)
+    if args.logits is not None:
+        write_npy(args.logits, logits_at(logits, view.shape[:2]))
+    counts = np.bincount(pred.ravel(), minlength=len(CLASS_COLORS))
+    share = ", ".join(f"{n / pred.size:.1%}" for n in counts)
+    first = next(p for p in (args.out, args.labels, args.logits) if p is not None)
+    print(f"wrote {first} ({pred.shape[1]}x{pred.shape[0]}; background, negative, positive: {share})")
+    if args.logits is not None and first != args.logits:
+        print(f"wrote {args.logits} (float32 logits {logits.shape[1]}x{pred.shape[0]}x{pred.shape[1]})")
+    return 0
+
+
+def register(commands) -> None:
+    p = commands.add(
+        "predict", _cmd_predict, "segment one RGB-D frame with a trained run (colour overlay PNG)"
+    )
+    p.add_argument("--run", required=True, type=Path, help="run folder")
+    p.add_argument("--rgb", required=True, type=Path, help="RGB PNG")
+    p.add_argument("--depth", required=True, type=Path, help="depth PNG (single channel, 8 or 16 bit)")
+    p.add_argument("--out", type=Path, default=None, help="overlay PNG to write")
+    p.add_argument("--labels", type=Path, default=None, help="also write the class ids as a grayscale PNG")
+    p.add_argument(
+        "--logits", type=Path, default=None,
+        help="also write float32 logits [C,H,W] before softmax at the input size (.npy; bilinear if resized)",
+    )  # fmt: skip
+    p.add_argument("--checkpoint", choices=("best", "last"), default="best")
+    p.add_argument("--precision", choices=PRECISIONS, default="fp32")
+    p.add_argument("--device", default="cpu")
