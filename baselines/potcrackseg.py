@@ -164,7 +164,7 @@ class DecoderHead(nn.Module):
 
     def inference_form(self) -> FusedDecoderHead:
         """The same function of the features, computed at the stages' own resolutions (`FusedDecoderHead`);
-        called by `luseg.runtime.fast.make_fast`, which checks the equality in float64."""
+        called by `luseg.inference.fast.make_fast`, which checks the equality in float64."""
         return FusedDecoderHead(self)
 
     def forward(self, feats_rgb: Sequence[Tensor], feats_depth: Sequence[Tensor]) -> dict[str, Tensor]:

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import torch
 
+from luseg.benchmark.bench import random_batch
 from luseg.config import resolve
+from luseg.inference.fast import graph_digest, make_fast, probe_batch
 from luseg.models import build_model
-from luseg.runtime.bench import random_batch
-from luseg.runtime.fast import graph_digest, make_fast, probe_batch
 
 
 def build(profile: str, weight: float, teacher: Path | None, batch: dict, seed: int):

@@ -1,4 +1,4 @@
-"""`luseg bench` (luseg.runtime.bench, issue 7 items 1 and 3): rows, cost columns, JSON file, CLI errors, parity route."""
+"""`luseg bench` (luseg.benchmark.bench, issue 7 items 1 and 3): rows, cost columns, JSON file, CLI errors, parity route."""
 
 from __future__ import annotations
 
@@ -10,12 +10,7 @@ from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
 from luseg.atomic import atomic_torch_save
-from luseg.cli import main
-from luseg.config import resolve
-from luseg.errors import LusegError
-from luseg.models import build_model
-from luseg.runs import Run
-from luseg.runtime.bench import (
+from luseg.benchmark.bench import (
     REQUIRED_KEYS,
     BenchOptions,
     PeakMemory,
@@ -25,6 +20,11 @@ from luseg.runtime.bench import (
     random_batch,
     run_bench,
 )
+from luseg.cli import main
+from luseg.config import resolve
+from luseg.errors import LusegError
+from luseg.models import build_model
+from luseg.runs import Run
 from luseg.training.ddp_check import write_toy_dataset
 
 CPU = torch.device("cpu")

@@ -1,7 +1,7 @@
 """Data-parallel training and evaluation with 2 CPU processes (gloo, file:// rendezvous; tooling §6.1).
 
 `torch.multiprocessing.spawn` starts the ranks in-process (no port, no torchrun); each worker joins
-the group itself, so `luseg.training.distributed.setup()` picks up the existing group. The real torchrun path
+the group itself, so `luseg.distributed.setup()` picks up the existing group. The real torchrun path
 is `nox -s ddp_smoke` (luseg/training/ddp_check.py).
 """
 
@@ -24,11 +24,11 @@ from test_train import (
 )
 
 from luseg.data import build_dataset
+from luseg.distributed import Dist, eval_indices
 from luseg.evaluation.evaluate import count_split, load_run_model
 from luseg.metrics import SplitCounts
 from luseg.runs import Run
 from luseg.training.ddp_check import write_toy_dataset
-from luseg.training.distributed import Dist, eval_indices
 from luseg.training.trainer import train
 
 WORLD = 2

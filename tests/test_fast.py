@@ -1,4 +1,4 @@
-"""The fast inference path (luseg.runtime.fast, issue 7 item 2): BatchNorm folding, dtype/format, graphs, parity."""
+"""The fast inference path (luseg.inference.fast, issue 7 item 2): BatchNorm folding, dtype/format, graphs, parity."""
 
 from __future__ import annotations
 
@@ -10,11 +10,10 @@ import pytest
 import torch
 from torch import nn
 
+from luseg.benchmark.bench import calibrate_batchnorm, random_batch
 from luseg.config import resolve
 from luseg.errors import LusegError
-from luseg.models import build_model, list_models
-from luseg.runtime.bench import calibrate_batchnorm, random_batch
-from luseg.runtime.fast import (
+from luseg.inference.fast import (
     count_norms,
     fast_inference,
     find_fold_pairs,
@@ -23,6 +22,7 @@ from luseg.runtime.fast import (
     make_fast,
     parity,
 )
+from luseg.models import build_model, list_models
 
 CPU = torch.device("cpu")
 MODELS = ("luseg", "luseg_rgb", "luseg_depth", "inconseg", "potcrackseg", "clft")
@@ -188,7 +188,7 @@ def test_a_fold_that_fails_its_check_is_undone(monkeypatch):
         with torch.no_grad():
             layer.bias.add_(1.0)  # a bug in the fold
 
-    monkeypatch.setattr("luseg.runtime.fast.fold_into", wrong_fold)
+    monkeypatch.setattr("luseg.inference.fast.fold_into", wrong_fold)
     with pytest.warns(UserWarning, match="rewrites undone"):
         fast = make_fast(net, batch, dtype="fp32", channels_last=False)
     assert fast.report.folded == 0 and fast.report.norms_left == 7

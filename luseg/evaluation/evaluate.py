@@ -2,7 +2,7 @@
 
 Every sample of the split is counted exactly once: batches are formed in order without drop_last
 (unlike the reference test loader, luseg.md §5.1), and under DDP each rank takes `indices[rank::world]`
-and the counts are summed across ranks (`luseg.training.distributed.reduce_counts`). The counts file
+and the counts are summed across ranks (`luseg.distributed.reduce_counts`). The counts file
 `eval/<split>_counts.npz` (total, per scene, per image, written by `luseg.metrics.SplitCounts`) is the
 source of truth; `eval/<split>.json` holds the metrics computed from it.
 
@@ -28,11 +28,11 @@ from luseg import CLASS_NAMES, IGNORE_INDEX, NUM_CLASSES
 from luseg.config import merge
 from luseg.config_schema import INT1, check_value
 from luseg.data import build_dataset, make_loader
+from luseg.distributed import Dist, eval_indices, own_run, reduce_counts
 from luseg.errors import LusegError
 from luseg.metrics import SplitCounts, absent_classes
 from luseg.models.registry import build_model
 from luseg.runs import Run, load_checkpoint, model_label, run_id, write_json
-from luseg.training.distributed import Dist, eval_indices, own_run, reduce_counts
 
 PRECISIONS = ("fp32", "bf16", "fp16", "fast", "fast_compile")
 SCHEMA = "luseg.eval/1"
@@ -68,13 +68,13 @@ def prepare_for_inference(
     """A function batch -> float32 logits [B, C, H, W] running `model` in eval mode under no_grad.
 
     `fp32` (eager), `bf16` (autocast), `fp16` (CUDA autocast), and `fast` / `fast_compile`: the fast
-    inference path of `luseg.runtime.fast` (BN folded, bf16 weights where the CPU has native bf16, the faster
+    inference path of `luseg.inference.fast` (BN folded, bf16 weights where the CPU has native bf16, the faster
     memory format; `fast_compile` adds torch.compile).
     """
     if precision not in (*PRECISIONS, "amp"):
         raise LusegError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
     if precision.startswith("fast"):
-        from luseg.runtime.fast import fast_inference
+        from luseg.inference.fast import fast_inference
 
         return torch.no_grad()(fast_inference(model, compile=precision == "fast_compile"))
     model.eval()
@@ -193,7 +193,7 @@ def evaluate_run(
 ) -> dict[str, Any]:
     """Evaluate a run's checkpoint on `split`; rank 0 writes eval/<split>.json + counts (for a precision
     other than fp32: eval/<split>_<precision>.json). Returns the record."""
-    from luseg.training.distributed import pick_device
+    from luseg.distributed import pick_device
 
     if batch_size is not None:
         check_value("--batch-size", batch_size, INT1)
@@ -260,7 +260,7 @@ def format_record(record: Mapping[str, Any]) -> str:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from luseg.training import distributed
+    from luseg import distributed
 
     dist = distributed.setup(args.device)
     try:

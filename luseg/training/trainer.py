@@ -18,7 +18,7 @@ stops cleanly after k epochs (for time-sliced jobs). The config is checked (luse
 run folder locked (luseg.runs.run_lock: a second trainer or evaluator is refused) before anything is
 written; a first attempt that fails before its first checkpoint leaves no files behind.
 
-Under torchrun (RANK set) the same code runs data-parallel (luseg.training.distributed): DDP, a
+Under torchrun (RANK set) the same code runs data-parallel (luseg.distributed): DDP, a
 DistributedSampler for training, sharded evaluation with summed counts, artefacts on rank 0 only.
 
 Stage II LuSeg (`--model luseg`) needs a Stage I teacher. Without `--teacher RUN`, the matching
@@ -46,10 +46,12 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from luseg import distributed
 from luseg.atomic import atomic_torch_save
 from luseg.config import EXPERIMENTS, merge, parse_overrides, resolve
 from luseg.config_schema import check_config
 from luseg.data import build_dataset, make_loader, set_epoch
+from luseg.distributed import Dist
 from luseg.errors import LusegError
 from luseg.evaluation.evaluate import autocast, count_split, to_device, write_eval
 from luseg.models.registry import build_model
@@ -62,8 +64,6 @@ from luseg.runs import (
     run_id,
     write_json,
 )
-from luseg.training import distributed
-from luseg.training.distributed import Dist
 from luseg.training.optim import build_optimizer, build_scheduler
 
 # Stage II model config -> the Stage I model whose best.pt is its teacher (overridable: `teacher_model`).

@@ -680,7 +680,7 @@ def view(
     """Predict with every model of `target` on `frames` frames of `split`, then write `out` (.rrd),
     spawn the viewer (no `out`, `spawn`), and/or write the overlay `sheet` (.png)."""
     from luseg.data import build_dataset
-    from luseg.training.distributed import pick_device
+    from luseg.distributed import pick_device
 
     if out is not None and Path(out).suffix != ".rrd":
         raise LusegError(f"{out}: the recording must be a .rrd file")

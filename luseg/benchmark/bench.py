@@ -22,7 +22,7 @@ average before and after it (a busy machine makes CPU numbers noisy).
 
 Precisions (`PRECISIONS`): fp32 (eager, NCHW; on CUDA with TF32 off), fp32_cl (eager, channels_last),
 tf32 (CUDA: TF32 convolutions and matmuls — PyTorch's default for convolutions, as the reference ran),
-bf16 (eager under bf16 autocast), fast_fp32 / fast / fast_compile (`luseg.runtime.fast.make_fast`: BatchNorm
+bf16 (eager under bf16 autocast), fast_fp32 / fast / fast_compile (`luseg.inference.fast.make_fast`: BatchNorm
 folded, channels_last, bf16 weights where native; + torch.compile), cuda_graphs (fast, replayed as a
 CUDA graph). `--parity RUN` instead compares fp32 eager with `fast` on a trained run's split.
 """
@@ -49,13 +49,13 @@ from torch import Tensor, nn
 from torch.nn.modules.batchnorm import _BatchNorm
 from torch.utils.flop_counter import FlopCounterMode
 
+from luseg.benchmark.params import build_meta
 from luseg.config import parse_overrides, resolve
 from luseg.errors import LusegError
 from luseg.hardware import cpu_features, cpu_name, native_bf16
+from luseg.inference.fast import CudaGraphModel, graph_digest, make_fast, parity, probe_batch
 from luseg.models.registry import build_model
 from luseg.runs import write_json
-from luseg.runtime.fast import CudaGraphModel, graph_digest, make_fast, parity, probe_batch
-from luseg.runtime.params import build_meta
 
 REQUIRED_KEYS = (
     "model",
@@ -560,7 +560,7 @@ def run_parity(
     limit: int | None = None,
     data_root: str | None = None,
 ) -> dict[str, Any]:
-    """fp32 eager vs `fast` on every image of a trained run's `split` (`luseg.runtime.fast.parity`)."""
+    """fp32 eager vs `fast` on every image of a trained run's `split` (`luseg.inference.fast.parity`)."""
     from luseg.data import build_dataset, make_loader
     from luseg.evaluation.evaluate import load_run_model
     from luseg.runs import Run

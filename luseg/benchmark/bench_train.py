@@ -18,11 +18,11 @@ from typing import Any
 
 import torch
 
+from luseg.benchmark.bench import PeakMemory, hardware, parse_size, random_batch
 from luseg.config import parse_overrides, resolve
 from luseg.evaluation.evaluate import autocast
 from luseg.models.registry import build_model
 from luseg.runs import write_json
-from luseg.runtime.bench import PeakMemory, hardware, parse_size, random_batch
 from luseg.training.optim import build_optimizer
 
 PRECISIONS = ("fp32", "bf16")
