@@ -178,7 +178,7 @@ class HeadSeg(nn.Module):
         return self.head[4](self.head[3](self.head[2](x)))
 
 
-@register_model("clft")
+@register_model("clft", label="CLFT", order=20)
 class CLFT(nn.Module):
     """CLFT-{tiny,small,base,large}; the paper's CLFT-Base is `variant: base` (spec §3.2)."""
 

@@ -88,7 +88,7 @@ class ResidualGuidedFusion(nn.Module):
         return pre, res, fused
 
 
-@register_model("inconseg")
+@register_model("inconseg", label="InconSeg", order=30)
 class InconSeg(nn.Module):
     """Two encoders, two decoders, depth→RGB fusion in the decoder (baselines.md §1)."""
 

@@ -281,7 +281,7 @@ class FusedDecoderHead(nn.Module):
         }
 
 
-@register_model("potcrackseg")
+@register_model("potcrackseg", label="PotCrackSeg", order=10)
 class PotCrackSeg(nn.Module):
     """PotCrackSeg-XB: `backbone` b0…b5 (paper variants; train.py default b2) or the non-paper `tiny`."""
 

@@ -11,7 +11,7 @@ from conftest import param_count, simulator_frames
 from luseg.config import EXPERIMENTS, resolve
 from luseg.data import LunarSeg, collate
 from luseg.models import build_model, list_models
-from luseg.models.registry import MODEL_PACKAGES, model_module
+from luseg.models.registry import MODEL_PACKAGES, UNORDERED, display_rank, model_info, model_module
 
 # Trainable parameters of the inference network at the smoke profile (teacher excluded).
 SMOKE_PARAMS = {
@@ -36,6 +36,23 @@ def test_every_registered_model_has_a_yaml_and_a_recorded_count():
         assert (EXPERIMENTS / "models" / f"{name}.yaml").is_file()
 
 
+@pytest.mark.parametrize("name", project_models())
+def test_metadata_lives_with_the_model(name):
+    """Label, table order and teacher come from `register_model(...)`: every project model has a label of
+    its own, a place in the table order, and a teacher that is itself a registered Stage I model."""
+    info = model_info(name)
+    assert info.label != name and info.order < UNORDERED
+    assert display_rank(name) == (info.order, info.label)
+    if info.teacher is not None:
+        assert info.teacher in project_models() and model_info(info.teacher).teacher is None
+        assert "teacher_checkpoint" in resolve(name, "smoke")["model"]
+
+
+def test_orders_and_labels_are_unique():
+    infos = [model_info(n) for n in project_models()]
+    assert len({i.order for i in infos}) == len(infos) and len({i.label for i in infos}) == len(infos)
+
+
 def smoke_model(name: str, tmp_path) -> torch.nn.Module:
     model_cfg = resolve(name, "smoke")["model"]
     if "teacher_checkpoint" in model_cfg:  # Stage II: a (random) Stage I teacher file, as the trainer passes
@@ -47,7 +64,7 @@ def smoke_model(name: str, tmp_path) -> torch.nn.Module:
     return build_model(model_cfg)
 
 
-@pytest.mark.parametrize("name", sorted(SMOKE_PARAMS))
+@pytest.mark.parametrize("name", project_models())
 def test_forward_backward_on_simulator_frames(name, tmp_path):
     data = LunarSeg(simulator_frames(4, (64, 96)), "all")
     batch = collate([data[0], data[1]])
@@ -62,7 +79,7 @@ def test_forward_backward_on_simulator_frames(name, tmp_path):
     assert param_count(model) == SMOKE_PARAMS[name]
 
 
-@pytest.mark.parametrize("name", sorted(SMOKE_PARAMS))
+@pytest.mark.parametrize("name", project_models())
 def test_a_batch_without_labelled_pixels_gives_a_finite_loss(name, tmp_path):
     """A crop of sky or an unlabelled frame (every pixel 255) must not stop training on a NaN loss."""
     data = LunarSeg(simulator_frames(4, (64, 96)), "all")

@@ -1,6 +1,5 @@
 # Example fusion variant (luseg/models/luseg_gated.py): LuSeg with a learned gate at the bottleneck.
 # Same keys, recipes and per-profile sizes as luseg.yaml, so the two compare like for like.
-teacher_model: luseg_rgb   # its frozen Stage I teacher (the trainer trains or reuses it)
 model:
   name: luseg_gated
   encoder_depth: 152

@@ -1,5 +1,5 @@
 """Segmentation networks and the registry that names them (DESIGN §3.5)."""
 
-from luseg.models.registry import build_model, list_models, register_model
+from luseg.models.registry import build_model, list_models, model_info, register_model
 
-__all__ = ["build_model", "list_models", "register_model"]
+__all__ = ["build_model", "list_models", "model_info", "register_model"]

@@ -222,7 +222,7 @@ class _SingleModalityNet(_ConcatSkipNet):
         return {"total": terms.pop("seg"), **terms}
 
 
-@register_model("luseg_rgb")
+@register_model("luseg_rgb", label="RGB only (LuSeg Stage I)", order=50)
 class LusegRGB(_SingleModalityNet):
     """Stage I (reference LuSeg_RGB, spec luseg.md §1.5): RGB only, Lovász-Softmax loss (§3)."""
 
@@ -232,7 +232,7 @@ class LusegRGB(_SingleModalityNet):
         return encode(self, "encoder_rgb", rgb)
 
 
-@register_model("luseg_depth")
+@register_model("luseg_depth", label="Depth only", order=60)
 class LusegDepth(_SingleModalityNet):
     """Depth-only ablation network: the Stage I structure on a 1-channel depth encoder; Lovász loss."""
 
@@ -262,7 +262,7 @@ def load_teacher(path: str | Path, encoder_depth: int, num_classes: int) -> Luse
     return teacher.eval()
 
 
-@register_model("luseg")
+@register_model("luseg", label="LuSeg", order=40, teacher="luseg_rgb")
 class Luseg(_ConcatSkipNet):
     """Stage II = the final LuSeg (reference LuSeg_S, spec luseg.md §1.5–1.6, §2, §3).
 

@@ -24,7 +24,7 @@ from luseg.models.registry import register_model
 from luseg.nn.resnet import out_channels
 
 
-@register_model("luseg_gated")
+@register_model("luseg_gated", label="LuSeg, gated bottleneck fusion", order=45, teacher="luseg_rgb")
 class LusegGated(Luseg):
     """`luseg` with a gated bottleneck fusion; takes the same keyword arguments as `luseg`."""
 

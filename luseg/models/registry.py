@@ -1,10 +1,17 @@
-"""A tiny model registry (timm style): `@register_model("name")`, `build_model(cfg)`, `list_models()`.
+"""The model registry (timm style): `@register_model(name, label=..., order=..., teacher=...)`,
+`build_model(cfg)`, `list_models()`, `model_info(name)`.
 
 A model config is a mapping with `name` plus the keyword arguments of the registered builder, e.g.
-`{"name": "luseg", "encoder_depth": 152}`. On first use the registry imports every module of the
-packages in `MODEL_PACKAGES` — LuSeg's own `luseg.models` and the `baselines` plug-in — so `luseg` never
-imports the baselines by name, and a new fusion variant is one module dropped into either package (plus
-its YAML in experiments/models/), with no list to edit.
+`{"name": "luseg", "encoder_depth": 152}`. The metadata a table, the viewer and the trainer need lives
+beside the builder, as timm keeps `default_cfg` beside each model:
+  label    how tables and the viewer name the model ("LuSeg");
+  order    its place in the paper's table order (lower first; unordered models follow, by label);
+  teacher  for a Stage II student, the model config (`experiments/models/<teacher>.yaml`) whose trained
+           best.pt is its frozen teacher; the trainer trains or reuses that run.
+On first use the registry imports every module of the packages in `MODEL_PACKAGES` — LuSeg's own
+`luseg.models` and the `baselines` plug-in — so `luseg` never imports the baselines by name, and a new
+fusion variant is one module dropped into either package (plus its YAML in experiments/models/ and a
+sweep row), with no list to edit.
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ import importlib
 import inspect
 import pkgutil
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from torch import nn
@@ -21,16 +29,33 @@ from luseg.errors import LusegError
 from luseg.plugins import import_optional
 
 MODEL_PACKAGES = ("luseg.models", "baselines")
+UNORDERED = 1000  # the `order` of a model registered without one: after the paper's models
 
-_REGISTRY: dict[str, Callable[..., nn.Module]] = {}
+
+@dataclass(frozen=True)
+class ModelInfo:
+    name: str
+    builder: Callable[..., nn.Module]
+    label: str
+    order: int = UNORDERED
+    teacher: str | None = None
+
+    @property
+    def module(self) -> str:
+        return self.builder.__module__
+
+
+_REGISTRY: dict[str, ModelInfo] = {}
 _loaded = False
 
 
-def register_model(name: str) -> Callable[[Callable[..., nn.Module]], Callable[..., nn.Module]]:
+def register_model(
+    name: str, *, label: str | None = None, order: int = UNORDERED, teacher: str | None = None
+) -> Callable[[Callable[..., nn.Module]], Callable[..., nn.Module]]:
     def decorator(builder: Callable[..., nn.Module]) -> Callable[..., nn.Module]:
-        if name in _REGISTRY and _REGISTRY[name] is not builder:
+        if name in _REGISTRY and _REGISTRY[name].builder is not builder:
             raise LusegError(f"model name {name!r} is registered twice")
-        _REGISTRY[name] = builder
+        _REGISTRY[name] = ModelInfo(name, builder, label or name, order, teacher)
         return builder
 
     return decorator
@@ -54,24 +79,41 @@ def list_models() -> list[str]:
     return sorted(_REGISTRY)
 
 
-def model_module(name: str) -> str:
-    """The module that registered `name` (tells the project's models from ones a test or user adds)."""
+def model_info(name: str) -> ModelInfo:
     _load_modules()
     if name not in _REGISTRY:
-        raise LusegError(f"unknown model {name!r}")
-    return _REGISTRY[name].__module__
+        raise LusegError(f"unknown model {name!r}; registered models: {', '.join(sorted(_REGISTRY))}")
+    return _REGISTRY[name]
+
+
+def known_model(name: str) -> ModelInfo | None:
+    """`model_info(name)`, or None for a name no package registers (an old run, a foreign config)."""
+    _load_modules()
+    return _REGISTRY.get(name)
+
+
+def model_module(name: str) -> str:
+    """The module that registered `name` (tells the project's models from ones a test or user adds)."""
+    return model_info(name).module
+
+
+def display_rank(name: str) -> tuple[int, str]:
+    """Sort key of a model in tables and the viewer: registered order, then label."""
+    info = known_model(name)
+    return (info.order, info.label) if info else (UNORDERED, name)
+
+
+def display_label(name: str) -> str:
+    info = known_model(name)
+    return info.label if info else name
 
 
 def build_model(cfg: Mapping[str, Any]) -> nn.Module:
     """Build the registered model `cfg["name"]` with the remaining entries as keyword arguments."""
-    _load_modules()
     kwargs = dict(cfg)
-    name = kwargs.pop("name", None)
-    if name not in _REGISTRY:
-        raise LusegError(f"unknown model {name!r}; registered models: {', '.join(sorted(_REGISTRY))}")
-    builder = _REGISTRY[name]
+    builder = model_info(kwargs.pop("name", None)).builder
     try:  # check the keys before building, so a typo is a one-line error and real bugs stay visible
         inspect.signature(builder).bind(**kwargs)
     except TypeError as err:
-        raise LusegError(f"model {name!r}: bad config ({err})") from err
+        raise LusegError(f"model {cfg.get('name')!r}: bad config ({err})") from err
     return builder(**kwargs)

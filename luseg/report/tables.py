@@ -53,6 +53,7 @@ from luseg.metrics import (
     paired_bootstrap_difference,
     terrain_of,
 )
+from luseg.models.registry import display_label, display_rank
 from luseg.runs import Run, imported_label, read_json, semantic_config
 
 TABLES = ("main", "per_scene", "npo", "ablation", "runtime")
@@ -76,15 +77,6 @@ METRICS = (
 )
 ABLATION_METRICS = (("iou_negative", "IoU neg"), ("iou_positive", "IoU pos"), ("mAcc", "mAcc"),
                     ("mIoU", "mIoU"), ("mF1", "mF1"))  # fmt: skip
-DEFAULT_LABELS = {
-    "potcrackseg": "PotCrackSeg",
-    "clft": "CLFT",
-    "inconseg": "InconSeg",
-    "luseg": "LuSeg",
-    "luseg_rgb": "RGB only (LuSeg Stage I)",
-    "luseg_depth": "Depth only",
-}
-METHOD_ORDER = tuple(DEFAULT_LABELS)
 N_BOOT, BOOT_SEED = 1000, 0
 NOT_GIVEN = "not given in spec"
 GPU_ROWS = "rows measured on CUDA are marked by their device"
@@ -282,8 +274,7 @@ class Collection:
         rows = [
             Row(_fallback_label(g[0].config), g, len(g), g[0].model, g[0].config) for g in groups.values()
         ]
-        order = {m: i for i, m in enumerate(METHOD_ORDER)}
-        rows.sort(key=lambda r: (order.get(r.model, len(order)), r.label))
+        rows.sort(key=lambda r: (display_rank(r.model), r.label))
         return rows
 
 
@@ -291,7 +282,7 @@ def _fallback_label(cfg: Mapping[str, Any]) -> str:
     if imported := imported_label(cfg):  # a published checkpoint (luseg import-weights)
         return imported
     name = str(cfg.get("model_config") or (cfg.get("model") or {}).get("name"))
-    label = DEFAULT_LABELS.get(name, name)
+    label = display_label(name)
     model = cfg.get("model") or {}
     if name == "luseg" and model.get("contrastive_weight") == 0:
         label += " (λ = 0)"
@@ -815,7 +806,7 @@ class BenchRow:
 
     def label(self) -> str:
         """The method's table label, with the spec's overrides (paths shortened to file names)."""
-        name = DEFAULT_LABELS.get(self.base_model, self.base_model)
+        name = display_label(self.base_model)
         if "[" not in self.model:
             return name
         overrides = self.model.split("[", 1)[1].rstrip("]").split(";")
@@ -880,17 +871,16 @@ def load_bench(files: Sequence[tuple[str, Path]]) -> list[BenchRow]:
             if key not in seen:
                 seen.add(key)
                 out.append(BenchRow(label, row))
-    order = {m: i for i, m in enumerate(METHOD_ORDER)}
-    out.sort(key=lambda b: _bench_key(b, order))
+    out.sort(key=_bench_key)
     return out
 
 
-def _bench_key(b: BenchRow, order: Mapping[str, int]) -> tuple:
+def _bench_key(b: BenchRow) -> tuple:
     """Method order, then device, size, batch; fp32 first among precisions (the paper's protocol)."""
     precision = str(b.row.get("precision"))
     batch = int(b.row.get("batch") or 1)
     return (
-        order.get(b.base_model, len(order)),
+        display_rank(b.base_model),
         b.model,
         b.device,
         b.size or [],

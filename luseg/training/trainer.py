@@ -54,7 +54,7 @@ from luseg.data import build_dataset, make_loader, set_epoch
 from luseg.distributed import Dist
 from luseg.errors import LusegError
 from luseg.evaluation.evaluate import autocast, count_split, to_device, write_eval
-from luseg.models.registry import build_model
+from luseg.models.registry import build_model, model_info
 from luseg.runs import (
     Run,
     environment,
@@ -66,8 +66,6 @@ from luseg.runs import (
 )
 from luseg.training.optim import build_optimizer, build_scheduler
 
-# Stage II model config -> the Stage I model whose best.pt is its teacher (overridable: `teacher_model`).
-TEACHER_MODELS = {"luseg": "luseg_rgb"}
 # Model keys the teacher must share with the Stage II network (structure and initialisation).
 STAGE1_SHARED = ("encoder_depth", "num_classes", "pretrained")
 PRECISIONS = ("fp32", "bf16", "amp")
@@ -139,7 +137,7 @@ def stage1_config(
     cfg: Mapping[str, Any], overrides: Mapping[str, Any] | None = None, experiments: Path = EXPERIMENTS
 ) -> dict[str, Any]:
     """The resolved config of the Stage I run that a Stage II config `cfg` needs as its teacher."""
-    name = cfg.get("teacher_model") or TEACHER_MODELS.get(model_label(cfg))
+    name = cfg.get("teacher_model") or model_info(cfg["model"]["name"]).teacher
     if not name:
         raise LusegError(
             f"model {model_label(cfg)!r} needs a teacher: pass --teacher RUN or set teacher_model"

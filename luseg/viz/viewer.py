@@ -42,6 +42,7 @@ import numpy as np
 
 from luseg import CLASS_COLORS, CLASS_NAMES, IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
+from luseg.models.registry import display_rank
 from luseg.runs import Run, imported_label, model_label, semantic_config
 
 APP_ID = "luseg-view"  # tooling §1.1: alphanumerics, '_ - space [ ] :' only
@@ -60,8 +61,6 @@ MODEL_COLORS = (
     (31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
     (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207),
 )  # fmt: skip
-# Display order: the paper's table order, then anything else by label.
-MODEL_ORDER = ("potcrackseg", "clft", "inconseg", "luseg_depth", "luseg_rgb", "luseg")
 DEFAULT_FRAMES = 16
 BATCH_BYTES = 4 << 20
 
@@ -582,9 +581,8 @@ def _seed(cfg: Mapping[str, Any]) -> int:
         return 0
 
 
-def _model_rank(cfg: Mapping[str, Any]) -> int:
-    name = str((cfg.get("model") or {}).get("name"))
-    return MODEL_ORDER.index(name) if name in MODEL_ORDER else len(MODEL_ORDER)
+def _model_rank(cfg: Mapping[str, Any]) -> tuple[int, str]:
+    return display_rank(str((cfg.get("model") or {}).get("name")))
 
 
 # --- runs -> frames and predictions ----------------------------------------------------------------
