@@ -31,7 +31,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -222,6 +222,40 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
             out += _diff(a.get(key), b.get(key), f"{prefix}{key}.")
         return out
     return [] if a == b else [prefix.rstrip(".")]
+
+
+# --- finding runs (the one run finder: sweeps, reports and the viewer use it) -------------------------
+
+
+def finished_runs(path: str | Path) -> tuple[list[Run], int]:
+    """The run folder `path` itself, or the finished (DONE) runs one or two levels below it (a sweep
+    folder, or a runs root of sweeps), sorted; with the number of unfinished runs found beside them."""
+    path = Path(path)
+    if (path / "config.yaml").is_file():
+        return [Run(path)], 0
+    if not path.is_dir():
+        raise LusegError(f"{path}: no such run or sweep folder")
+    found = sorted({p.parent for p in [*path.glob("*/config.yaml"), *path.glob("*/*/config.yaml")]})
+    done = [Run(p) for p in found if Run(p).is_done()]
+    return done, len(found) - len(done)
+
+
+def finished_copy(
+    runs_root: str | Path,
+    run_id: str,
+    folders: Sequence[str] = (),
+    accept: Callable[[Path], bool] | None = None,
+) -> Path | None:
+    """A finished run `run_id`: `<runs_root>/<folder>/<run_id>` for the first of `folders` that holds one,
+    else any finished `<runs_root>/*/<run_id>` that `accept` takes (merged shards, runs shared by sweeps)."""
+    runs_root = Path(runs_root)
+    for folder in folders:
+        if Run(runs_root / folder / run_id).is_done():
+            return runs_root / folder / run_id
+    for path in sorted(runs_root.glob(f"*/{run_id}")) if runs_root.is_dir() else ():
+        if Run(path).is_done() and (accept is None or accept(path)):
+            return path
+    return None
 
 
 # --- one owner per run folder ----------------------------------------------------------------------

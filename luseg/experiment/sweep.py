@@ -57,7 +57,7 @@ from typing import Any
 from luseg.config import EXPERIMENTS, load_yaml, merge, parse_overrides, resolve
 from luseg.config_schema import check_config
 from luseg.errors import LusegError
-from luseg.runs import Run, RunBusy, read_json, run_id, wait_for_run, write_json
+from luseg.runs import Run, RunBusy, finished_copy, read_json, run_id, wait_for_run, write_json
 
 SCHEMA = "luseg.experiment.sweep/1"
 TABLES = ("main", "per_scene", "npo", "ablation", "runtime")
@@ -537,15 +537,7 @@ def find_done(item: Item, runs_root: Path) -> Path | None:
         path = runs_root / item.folder / item.run_id
         return path if path.is_file() else None
     root = ((item.config or {}).get("data") or {}).get("root")
-    for folder in [item.folder, *item.links]:
-        path = runs_root / folder / item.run_id
-        if Run(path).is_done():
-            return path
-    if runs_root.is_dir():
-        for path in sorted(runs_root.glob(f"*/{item.run_id}")):
-            if Run(path).is_done() and _same_data(path, root):
-                return path
-    return None
+    return finished_copy(runs_root, item.run_id, [item.folder, *item.links], lambda p: _same_data(p, root))
 
 
 def status(item: Item, runs_root: Path) -> str:

@@ -54,7 +54,7 @@ from luseg.metrics import (
     terrain_of,
 )
 from luseg.models.registry import display_label, display_rank
-from luseg.runs import Run, imported_label, read_json, semantic_config
+from luseg.runs import Run, finished_copy, imported_label, read_json, semantic_config
 
 TABLES = ("main", "per_scene", "npo", "ablation", "runtime")
 TITLES = {
@@ -225,13 +225,11 @@ class Collection:
     def find(self, rel: str, rid: str) -> RunInfo | None:
         """The run at `<runs>/<rel>`, else a finished copy `<runs>/*/<rid>` (merged shards, unlinked aliases)."""
         found = self.run(self.root / rel)
-        if found is not None:
-            return found
-        for path in sorted(self.root.glob(f"*/{rid}")):
-            found = self.run(path)
-            if found is not None:
-                return found
-        return None
+        if found is None and (
+            copy := finished_copy(self.root, rid, accept=lambda p: self.run(p) is not None)
+        ):
+            found = self.run(copy)
+        return found
 
     def rows(self, table: str) -> tuple[list[Row], dict[str, Any] | None]:
         """The rows of a table (manifest order), and its manifest (None: folder fallback)."""

@@ -43,7 +43,7 @@ import numpy as np
 from luseg import CLASS_COLORS, CLASS_NAMES, IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
 from luseg.models.registry import display_rank
-from luseg.runs import Run, imported_label, model_label, semantic_config
+from luseg.runs import Run, finished_runs, imported_label, model_label, semantic_config
 
 APP_ID = "luseg-view"  # tooling §1.1: alphanumerics, '_ - space [ ] :' only
 IGNORE_COLOR = (128, 128, 128)
@@ -446,19 +446,13 @@ def write_sheet(path: str | Path, frames, models, preds, *, rows: int = 4, tile_
 
 def find_runs(path: str | Path) -> list[Run]:
     """A run folder itself, or the finished (DONE) runs of a sweep folder or a runs root of sweeps."""
-    path = Path(path)
-    if (path / "config.yaml").is_file():
-        return [Run(path)]
-    if not path.is_dir():
-        raise LusegError(f"{path}: no such run or sweep folder")
-    found = sorted(p.parent for p in [*path.glob("*/config.yaml"), *path.glob("*/*/config.yaml")])
-    done = [Run(p) for p in found if Run(p).is_done()]
+    done, unfinished = finished_runs(path)
     if not done:
         raise LusegError(
             f"{path}: no finished run (a folder with config.yaml and DONE) in it or one level below"
         )
-    if len(done) < len(found):
-        _note(f"{len(found) - len(done)} unfinished run(s) under {path} left out (no DONE)")
+    if unfinished:
+        _note(f"{unfinished} unfinished run(s) under {path} left out (no DONE)")
     return done
 
 
