@@ -23,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from luseg.config_schema import check_config, check_keys
 from luseg.errors import LusegError
 
 EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
@@ -123,6 +124,8 @@ def resolve(
     cfg = merge(cfg, per_profile.get(profile, {}) or {})
     cfg = merge(cfg, overrides or {})
     cfg.update(profile=profile, recipe=recipe, model_config=model)
+    check_keys(cfg)
+    check_config(cfg)
     return cfg
 
 

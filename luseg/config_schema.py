@@ -1,12 +1,16 @@
-"""Config values checked before a run writes anything: type, range and choices (issue 15, DESIGN §3.7).
+"""The config schema: which keys a resolved config may hold, and what each accepts (DESIGN §3.7).
 
-`RULES` maps the dotted keys the trainer, evaluator and data readers read to what they accept;
-`check_config(cfg)` checks every key of the table that the resolved config holds and raises one
-LusegError naming the first bad key, what it expects and what it got
-("train.epochs: expected an integer >= 1, got 'abc' (str)"). Keys outside the table are not checked
-here (a model's own keys are checked by the registry against its builder's signature), so a new
-config key needs no entry to work. No coercion: 2.5 is not an integer, `maybe` is not a boolean.
-YAML 1.1 reads `1e-3` (no dot) as a string, so a number key also takes a string that is a finite float.
+`RULES` maps every dotted key outside `model.` that the trainer, evaluator, data readers and tools read
+to what it accepts. A `model.` key is known when the registered builder of `model.name` takes it as a
+keyword argument (so a new model's keys need no entry here); `RULES` adds type checks for some of them.
+- `check_keys(cfg)`: a key that is neither is a one-line error naming it and the closest valid key
+  ("unknown config key 'train.epoch' (did you mean 'train.epochs'?)"), so a typo in a YAML file or a
+  `--set` override can never silently train the default.
+- `check_config(cfg)`: every key of the table that the config holds has the right type, range or
+  choice ("train.epochs: expected an integer >= 1, got 'abc' (str)"). No coercion: 2.5 is not an
+  integer, `maybe` is not a boolean. YAML 1.1 reads `1e-3` (no dot) as a string, so a number key also
+  takes a string that is a finite float.
+`luseg.config.resolve` runs both, so every command refuses a bad config before it writes anything.
 
 `check_device(name)` checks a `--device` request against what this torch can run on.
 """
@@ -23,7 +27,7 @@ from luseg.errors import LusegError
 
 @dataclass(frozen=True)
 class Rule:
-    kind: str  # int | number | bool | str | mapping | size
+    kind: str  # int | number | bool | str | mapping | size | any
     lo: float | None = None
     hi: float | None = None
     lo_open: bool = False  # lo itself is excluded (> instead of >=)
@@ -41,6 +45,7 @@ class Rule:
                 "str": "a string",
                 "mapping": "a mapping",
                 "size": "[height, width] (two integers >= 1)",
+                "any": "any value",
             }[self.kind]
             if self.lo is not None and self.hi is not None:
                 text += f" in {'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}]"
@@ -53,6 +58,8 @@ class Rule:
             return self.null
         if self.choices is not None:
             return any(type(value) is type(c) and value == c for c in self.choices)
+        if self.kind == "any":
+            return True
         if self.kind == "mapping":
             return isinstance(value, Mapping)
         if self.kind == "bool":
@@ -112,6 +119,14 @@ FRACTION = Rule("number", lo=0, hi=1)
 
 # Sections first: `train=5` is reported on `train`, not on `train.epochs`.
 RULES: dict[str, Rule] = {
+    # written by `luseg.config.resolve` and the tools, not by YAML files
+    "profile": Rule("str"),
+    "recipe": Rule("str"),
+    "model_config": Rule("str"),
+    "teacher_model": Rule(
+        "str", null=True
+    ),  # Stage I model config of a student (default: its registry teacher)
+    "imported": Rule("mapping"),  # provenance of a published checkpoint (luseg import-weights)
     "train": Rule("mapping"),
     "eval": Rule("mapping", null=True),
     "data": Rule("mapping"),
@@ -136,6 +151,7 @@ RULES: dict[str, Rule] = {
     "train.optimizer.eps": POSITIVE,
     "train.optimizer.nesterov": BOOL,
     "train.optimizer.no_decay_norm_bias": BOOL,
+    "train.optimizer.betas": Rule("any"),
     "train.schedule.name": Rule("str", choices=("exponential", "poly", "constant")),
     "train.schedule.gamma": POSITIVE,
     "train.schedule.power": Rule("number", lo=0),
@@ -148,6 +164,12 @@ RULES: dict[str, Rule] = {
     "eval.test_after_train": BOOL,
     "eval.num_workers": INT0_NULL,
     "data.root": Rule("str", null=True),
+    "data.dataset": Rule("str"),
+    "data.augment.hflip": FRACTION,  # flip probability
+    "data.augment.scale": Rule("any"),  # [lo, hi] or null, checked by luseg.data.transforms
+    "data.augment.crop": Rule("any"),
+    "data.augment.brightness": FRACTION,
+    "data.augment.contrast": FRACTION,
     "data.size": Rule("size", null=True),
     "data.limit": INT1_NULL,
     "data.num_workers": INT0_NULL,
@@ -172,6 +194,8 @@ RULES: dict[str, Rule] = {
     "model.encoder_width": Rule("number", lo=0, hi=1, lo_open=True),
     "model.logits_bn_relu": BOOL,
 }
+
+FREE_FORM = ("imported",)  # mappings whose inner keys are data, not settings
 
 _MISSING = object()
 
@@ -199,6 +223,58 @@ def check_config(cfg: Any, rules: Mapping[str, Rule] = RULES) -> None:
         value = _lookup(cfg, key)
         if value is not _MISSING:
             check_value(key, value, rule)
+
+
+def _leaf_keys(cfg: Mapping[str, Any], prefix: str = "") -> list[str]:
+    out = []
+    for key, value in cfg.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value and dotted not in FREE_FORM:
+            out.extend(_leaf_keys(value, f"{dotted}."))
+        else:
+            out.append(dotted)
+    return out
+
+
+def model_keys(name: Any) -> set[str] | None:
+    """`model.<arg>` for every keyword argument the registered builder of `name` takes (None: unknown model)."""
+    from luseg.models.registry import builder_arguments, known_model
+
+    info = known_model(str(name))
+    return None if info is None else {"model.name", *(f"model.{a}" for a in builder_arguments(info.builder))}
+
+
+def closest_key(key: str, known: Sequence[str]) -> str | None:
+    """The valid key a typo most likely meant: same last part first (`backbone` -> `model.backbone`), then by spelling."""
+    import difflib
+
+    leaf = key.rsplit(".", 1)[-1]
+    same_leaf = [k for k in known if k.rsplit(".", 1)[-1] == leaf]
+    if same_leaf:
+        return same_leaf[0]
+    match = difflib.get_close_matches(key, known, n=1, cutoff=0.6)
+    if match:
+        return match[0]
+    leaves = {k.rsplit(".", 1)[-1]: k for k in known}
+    match = difflib.get_close_matches(leaf, list(leaves), n=1, cutoff=0.75)
+    return leaves[match[0]] if match else None
+
+
+def check_keys(cfg: Mapping[str, Any], rules: Mapping[str, Rule] = RULES) -> None:
+    """Refuse, in one line, the first key of `cfg` that no rule and no model builder defines."""
+    model = cfg.get("model") if isinstance(cfg.get("model"), Mapping) else {}
+    allowed = model_keys(model.get("name"))  # None: an unregistered model, named by build_model instead
+    known = sorted({k for k in rules if not k.startswith("model.")} | (allowed or set()))
+    for key in _leaf_keys(cfg):
+        if key.startswith("model.") and (allowed is None or key in allowed):
+            continue
+        if key in rules and not key.startswith("model."):
+            continue
+        hint = closest_key(key, known)
+        where = f" of model {model.get('name')!r}" if key.startswith("model.") else ""
+        raise LusegError(
+            f"unknown config key {key!r}{where}" + (f" (did you mean {hint!r}?)" if hint else "")
+        )
 
 
 def check_device(requested: str | None) -> None:

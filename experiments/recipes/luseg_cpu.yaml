@@ -29,6 +29,4 @@ model:
   encoder_width: 0.5
   lovasz_weight: 1.0
   ce_weight: 1.0
-  contrastive_weight: 1.0
-  temperature: 0.5
 seed: 0

@@ -23,6 +23,4 @@ data:
   augment: {hflip: 0.5, scale: [0.75, 1.25], crop: true, brightness: 0.2, contrast: 0.2}
 model:
   logits_bn_relu: false
-  contrastive_weight: 1.0
-  temperature: 0.5
 seed: 0

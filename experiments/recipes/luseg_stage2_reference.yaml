@@ -15,7 +15,4 @@ eval:
 data:
   depth_mode: max
   augment: null
-model:
-  contrastive_weight: 1.0
-  temperature: 0.5
 seed: 0

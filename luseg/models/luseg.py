@@ -104,6 +104,8 @@ class DecoderOptions:
 class _ConcatSkipNet(nn.Module):
     """ResNet encoder(s) for `modalities` + one five-block decoder with concatenated skips (§1.5)."""
 
+    option_keys = tuple(f.name for f in fields(DecoderOptions))  # what `**options` takes (the config schema)
+
     def __init__(
         self,
         modalities: tuple[str, ...],

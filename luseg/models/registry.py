@@ -108,6 +108,25 @@ def display_label(name: str) -> str:
     return info.label if info else name
 
 
+def builder_arguments(builder: Callable[..., nn.Module]) -> list[str]:
+    """The keyword arguments a builder takes (the config schema of `model.`). A class whose `__init__`
+    forwards `**kwargs` also takes its bases' arguments; one that collects `**options` itself names
+    them in an `option_keys` class attribute."""
+    targets = (
+        [c.__init__ for c in builder.__mro__ if "__init__" in vars(c)]
+        if inspect.isclass(builder)
+        else [builder]
+    )
+    names: list[str] = []
+    for target in targets:
+        params = list(inspect.signature(target).parameters.values())
+        names += [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+        if not any(p.kind is p.VAR_KEYWORD for p in params):
+            break
+    names += list(getattr(builder, "option_keys", ()))
+    return [n for n in dict.fromkeys(names) if n != "self"]
+
+
 def build_model(cfg: Mapping[str, Any]) -> nn.Module:
     """Build the registered model `cfg["name"]` with the remaining entries as keyword arguments."""
     kwargs = dict(cfg)
