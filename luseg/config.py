@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
+import os
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,9 @@ import yaml
 from luseg.config_schema import check_config, check_keys
 from luseg.errors import LusegError
 
-EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
+# The experiment YAMLs: the repository's experiments/ in a checkout (luseg/experiments links to it), the
+# copy inside the package after a non-editable install; LUSEG_EXPERIMENTS names another folder.
+EXPERIMENTS = Path(os.environ.get("LUSEG_EXPERIMENTS") or Path(__file__).resolve().parent / "experiments")
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
