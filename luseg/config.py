@@ -6,10 +6,23 @@ Resolution order (later wins), DESIGN §3.7:
      loss weights, augmentation; `reference` follows each paper's code);
   3. `experiments/profiles/<profile>.yaml` (`smoke` / `cpu` / `paper`: image size, dataset size, epochs);
      a profile's `recipe:` key names the recipe used when none is given (cpu: the `cpu` recipes);
-  4. the model YAML's `profiles: {<profile>: {...}}` block (e.g. a smaller backbone for `cpu`);
+  4. the model YAML's `profiles: {<profile>: {...}}` block (e.g. a smaller backbone for `cpu`); a
+     profile's `model_profile:` key borrows another profile's block (gpu: the cpu-sized backbones);
   5. `--set key.sub=value` overrides (values parsed as YAML).
 Keys may be dotted (`model.encoder_depth: 18`) anywhere. The resolved dict is what a run stores in
 `config.yaml` and hashes into its run id.
+
+Each setting has one home, so an edit lands where a reader looks for it:
+  model YAML  what the network is: its architecture and loss hyper-parameters (λ, τ, ...) and, per
+              profile, its backbone size;
+  recipe      how it is trained: optimiser, schedule, epochs, batch size, augmentation, depth encoding,
+              and the recipe's named deviations from the model (a recipe never repeats a model value:
+              tests/test_config.py checks it);
+  profile     the compute budget: image size, dataset folder, data limit, workers (smoke also caps
+              epochs and batch size, gpu sets bf16);
+  --set       one run's change.
+After merging, `luseg.config_schema` refuses any key that no layer defines (with the closest valid
+key) and any value of the wrong type, before a command writes anything.
 """
 
 from __future__ import annotations
@@ -120,11 +133,12 @@ def resolve(
     profile_cfg = load_yaml(profile_file)
     recipe = recipe or str(profile_cfg.get("recipe") or "reference")
     profile_cfg.pop("recipe", None)
+    sizes_of = str(profile_cfg.pop("model_profile", None) or profile)  # whose per-model backbone sizes
     if recipe not in recipes:
         raise LusegError(f"{model_file}: no recipe {recipe!r} (has: {', '.join(recipes) or 'none'})")
     cfg = merge(spec, load_yaml(experiments / recipes[recipe]))
     cfg = merge(cfg, profile_cfg)
-    cfg = merge(cfg, per_profile.get(profile, {}) or {})
+    cfg = merge(cfg, per_profile.get(sizes_of, {}) or {})
     cfg = merge(cfg, overrides or {})
     cfg.update(profile=profile, recipe=recipe, model_config=model)
     check_keys(cfg)

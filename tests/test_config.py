@@ -122,3 +122,13 @@ def test_a_recipe_writes_a_model_key_only_to_change_it():
             written = _leaves(expand_dotted(load_yaml(EXPERIMENTS / recipe).get("model") or {}))
             copies = [k for k, v in written.items() if k in model and model[k] == v]
             assert not copies, f"{recipe} repeats {copies} of {model_file.name}"
+
+
+def test_the_gpu_profile_borrows_the_cpu_backbones_at_240x320():
+    """The gpu profile cannot be run here, but its configs can: every model resolves, with the cpu-sized
+    backbone and recipe, at 240x320, under bf16 autocast and channels_last."""
+    for model in ("luseg", "luseg_rgb", "inconseg", "potcrackseg", "clft"):
+        gpu, cpu = resolve(model, "gpu"), resolve(model, "cpu")
+        assert gpu["model"] == cpu["model"] and gpu["recipe"] == "cpu"
+        assert gpu["data"]["size"] == [240, 320] and gpu["data"]["root"] != cpu["data"]["root"]
+        assert gpu["train"]["precision"] == "bf16" and gpu["train"]["channels_last"] is True
