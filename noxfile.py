@@ -69,7 +69,8 @@ def ddp_smoke(session: nox.Session) -> None:
     session.run(
         *torchrun,
         "-m",
-        "luseg.training.trainer",
+        "luseg.cli",
+        "train",
         "--model",
         "luseg_rgb",
         "--profile",
@@ -84,7 +85,7 @@ def ddp_smoke(session: nox.Session) -> None:
         "data.size=[64,64]",
         env=env,
     )
-    session.run(*torchrun, "-m", "luseg.evaluation.evaluate", str(run), "--split", "test", env=env)
+    session.run(*torchrun, "-m", "luseg.cli", "evaluate", str(run), "--split", "test", env=env)
     session.run("python", "-m", "luseg.training.ddp_check", "verify", str(run), env=env)
 
 

@@ -2,65 +2,38 @@
 
 One row per frame, a few frames per scene family: RGB | colourised planar depth (log scale, sky black) | RGB
 with the label overlaid in the paper's palette (luseg.CLASS_COLORS), the family written beside each group.
+Splits, scene tags and PNGs are read by the training reader (`luseg.data.LunarSeg`), with its checks.
 """
 
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from luseg import CLASS_COLORS
+from luseg.data.lunarseg import LunarSeg, splits_of
 from luseg.errors import DatasetError, LusegError
 
 TILE_W = 320
 
 
-def scene_table(root: Path) -> dict[str, str]:
-    """name -> scene from scenes.csv, else from per-scene split files <split>_<SCENE>.txt, else ''."""
-    csv_path = root / "scenes.csv"
-    if csv_path.is_file():
-        with csv_path.open(newline="") as f:
-            rows = list(csv.reader(f))
-        if not rows or [c.strip() for c in rows[0][:2]] != ["name", "scene"]:
-            raise DatasetError(f"{csv_path}: expected the header 'name,scene'")
-        return {r[0]: r[1] for r in rows[1:] if len(r) >= 2}
-    table = {}
-    for path in sorted(root.glob("*_*.txt")):
-        split, _, scene = path.stem.partition("_")
-        if split in ("train", "validation", "test") and scene:
-            for name in path.read_text().split():
-                table[name] = scene
-    if table:
-        return table
-    names = sorted(p.stem for p in (root / "image").glob("*.png"))
-    if not names:
-        raise DatasetError(f"{root}: no frames found (expected image/<name>.png)")
-    return dict.fromkeys(names, "")
+def frames_by_scene(root: Path) -> dict[str, list[tuple[str, LunarSeg, int]]]:
+    """scene -> [(name, reader, index)] over every split of the dataset (`luseg.data`), names sorted."""
+    groups: dict[str, list[tuple[str, LunarSeg, int]]] = {}
+    for ds in splits_of(root).values():
+        for i, (name, scene) in enumerate(zip(ds.names, ds.scenes)):
+            groups.setdefault(scene, []).append((name, ds, i))
+    return {scene: sorted(items, key=lambda item: item[0]) for scene, items in groups.items()}
 
 
-def read_frame(root: Path, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """RGB uint8, depth (as stored), label uint8 of one frame; clear errors for missing/unreadable files."""
-    out = []
-    for sub, flag in (
-        ("image", cv2.IMREAD_COLOR),
-        ("depth", cv2.IMREAD_UNCHANGED),
-        ("label", cv2.IMREAD_UNCHANGED),
-    ):
-        path = root / sub / f"{name}.png"
-        if not path.is_file():
-            raise DatasetError(f"{path}: missing file")
-        img = cv2.imread(str(path), flag)
-        if img is None:
-            raise DatasetError(f"{path}: unreadable PNG")
-        out.append(img)
-    rgb, depth, label = out
-    if label.ndim != 2:
-        raise DatasetError(f"{root / 'label' / (name + '.png')}: expected one channel, got {label.shape[2]}")
-    return rgb[..., ::-1], depth, label
+def read_frame(ds: LunarSeg, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """RGB uint8, depth (as stored), label uint8 of one sample, validated by the dataset reader."""
+    raw = ds.read(index)
+    rgb = (raw.rgb >> 8).astype(np.uint8) if raw.rgb.dtype == np.uint16 else raw.rgb
+    return rgb, raw.depth, raw.label
 
 
 def colour_depth(depth: np.ndarray) -> np.ndarray:
@@ -93,28 +66,24 @@ def _text(img: np.ndarray, text: str, org: tuple[int, int], scale: float = 0.45)
     cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
 
 
-def pick(names: list[str], k: int) -> list[str]:
-    """k names spread evenly over the sorted list (deterministic)."""
-    names = sorted(names)
-    if len(names) <= k:
-        return names
-    idx = np.linspace(0, len(names) - 1, k).round().astype(int)
-    return [names[i] for i in idx]
+def pick(items: list, k: int) -> list:
+    """k items spread evenly over the list (deterministic)."""
+    if len(items) <= k:
+        return list(items)
+    idx = np.linspace(0, len(items) - 1, k).round().astype(int)
+    return [items[i] for i in idx]
 
 
 def contact_sheet(root: Path, per_scene: int = 3, scenes: list[str] | None = None) -> np.ndarray:
-    table = scene_table(root)
-    groups: dict[str, list[str]] = {}
-    for name, scene in table.items():
-        groups.setdefault(scene, []).append(name)
+    groups = frames_by_scene(root)
     order = sorted(groups) if scenes is None else [s for s in scenes if s in groups]
     if not order:
         raise LusegError(f"{root}: none of the requested scenes are present")
     rows = []
     label_w = 70
     for scene in order:
-        for i, name in enumerate(pick(groups[scene], per_scene)):
-            rgb, depth, label = read_frame(root, name)
+        for i, (name, ds, index) in enumerate(pick(groups[scene], per_scene)):
+            rgb, depth, label = read_frame(ds, index)
             h = round(rgb.shape[0] * TILE_W / rgb.shape[1])
             tiles = [
                 cv2.resize(rgb, (TILE_W, h), interpolation=cv2.INTER_AREA),

@@ -1,5 +1,6 @@
 """`luseg data stats ROOT`: frames per scene and split, frames containing each obstacle class, class pixel
-ratios per scene (a table and a bar chart PNG, the paper's pixel-ratio figure) for a LunarSeg-layout dataset.
+ratios per scene (a table and a bar chart PNG, the paper's pixel-ratio figure) for a LunarSeg-layout dataset,
+read through `luseg.data` (split files, scene tags and label checks of the training reader).
 """
 
 from __future__ import annotations
@@ -7,52 +8,29 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import cv2
 import numpy as np
 
-from data_tools.preview import scene_table
 from luseg import CLASS_COLORS, CLASS_NAMES
+from luseg.data.files import read_label
+from luseg.data.lunarseg import SPLITS, splits_of
 from luseg.errors import DatasetError
-
-SPLITS = ("train", "validation", "test")
-
-
-def split_table(root: Path) -> dict[str, str]:
-    """name -> split from train/validation/test.txt (names in no split are reported as 'none')."""
-    out = {}
-    for split in SPLITS:
-        path = root / f"{split}.txt"
-        if path.is_file():
-            for name in path.read_text().split():
-                out[name] = split
-    return out
 
 
 def collect(root: Path) -> dict:
     """Counts from the label PNGs: per scene, pixels per class, frames with each class, frames per split."""
-    scenes = scene_table(root)
-    splits = split_table(root)
     per_scene: dict[str, dict] = {}
-    for name in sorted(scenes):
-        path = root / "label" / f"{name}.png"
-        label = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        if label is None:
-            raise DatasetError(f"{path}: missing or unreadable label")
-        if label.ndim != 2:
-            raise DatasetError(f"{path}: expected one channel, got {label.shape[2]}")
-        counts = np.bincount(label.reshape(-1), minlength=256)
-        bad = np.flatnonzero(counts[3:255]) + 3
-        if bad.size:
-            raise DatasetError(f"{path}: label value {int(bad[0])} outside {{0, 1, 2, 255}}")
-        s = per_scene.setdefault(
-            scenes[name] or "all",
-            {"frames": 0, "pixels": np.zeros(3, np.int64), "with": np.zeros(3, np.int64), "splits": {}},
-        )
-        s["frames"] += 1
-        s["pixels"] += counts[:3]
-        s["with"] += counts[:3] > 0
-        sp = splits.get(name, "none")
-        s["splits"][sp] = s["splits"].get(sp, 0) + 1
+    for split, ds in splits_of(root).items():
+        for scene, files in zip(ds.scenes, ds.files):
+            label = read_label(files.label)  # as stored, values checked against {0, 1, 2, 255}
+            counts = np.bincount(label.reshape(-1), minlength=256)
+            s = per_scene.setdefault(
+                scene or "all",
+                {"frames": 0, "pixels": np.zeros(3, np.int64), "with": np.zeros(3, np.int64), "splits": {}},
+            )
+            s["frames"] += 1
+            s["pixels"] += counts[:3]
+            s["with"] += counts[:3] > 0
+            s["splits"][split] = s["splits"].get(split, 0) + 1
     return per_scene
 
 

@@ -22,9 +22,13 @@ from pathlib import Path
 
 import torch
 
-from luseg.benchmark.bench import random_batch
+from luseg.benchmark.bench import STRIDE
+from luseg.benchmark.synthetic import random_batch
 from luseg.config import resolve
-from luseg.inference.fast import graph_digest, make_fast, probe_batch
+from luseg.data.size import SIZE_HELP, parse_size
+from luseg.inference.fast import make_fast
+from luseg.inference.fold import probe_batch
+from luseg.inference.trace import graph_digest
 from luseg.models import build_model
 
 
@@ -40,13 +44,13 @@ def build(profile: str, weight: float, teacher: Path | None, batch: dict, seed: 
 def main(argv: list[str] | None = None) -> dict[str, dict[str, float | str]]:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--profile", default="paper")
-    p.add_argument("--size", default=None, help="HxW (default: the profile's data.size)")
+    p.add_argument("--size", default=None, help=f"{SIZE_HELP} (default: the profile's data.size)")
     p.add_argument("--runs", type=int, default=16, help="timed forwards per network")
     p.add_argument("--teacher", type=Path, help="Stage I checkpoint (default: a random one)")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)
     cfg = resolve("luseg", args.profile)
-    size = [int(v) for v in args.size.split("x")] if args.size else cfg["data"]["size"]
+    size = parse_size(args.size, multiple=STRIDE) if args.size else cfg["data"]["size"]
     batch = random_batch(tuple(size), 1, torch.device("cpu"), seed=args.seed)
     with tempfile.TemporaryDirectory() as tmp:
         teacher = args.teacher

@@ -17,17 +17,17 @@ from luseg.plugins import import_optional
 PROVIDERS = (
     "luseg.data.cli",
     "data_tools.cli",
-    "luseg.training.trainer",
-    "luseg.evaluation.evaluate",
+    "luseg.training.cli",
+    "luseg.evaluation.cli",
     "luseg.benchmark.params",
-    "luseg.evaluation.predict",
     "luseg.interop.import_weights",
-    "luseg.experiment.sweep",
-    "luseg.report.tables",
+    "luseg.interop.onnx_export",
+    "luseg.experiment.cli",
+    "luseg.report.cli",
     "luseg.benchmark.bench",
     "luseg.benchmark.bench_train",
-    "luseg.viz.viewer",
-    "luseg.experiment.reproduce",
+    "luseg.viz.cli",
+    "luseg.reproduce",
 )
 
 Handler = Callable[[argparse.Namespace], int | None]
@@ -80,11 +80,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-
-
-def module_main(command: str, argv: Sequence[str] | None = None) -> int:
-    """`python -m luseg.<module> ARGS` runs `luseg <command> ARGS` (torchrun needs a module entry point)."""
-    return main([*command.split(), *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Single-node and multi-node data parallelism through torchrun (tooling spec §6.1).
 
-`torchrun --standalone --nproc-per-node N -m luseg.training.trainer …` sets RANK / LOCAL_RANK / WORLD_SIZE; then
+`torchrun --standalone --nproc-per-node N -m luseg.cli train …` sets RANK / LOCAL_RANK / WORLD_SIZE; then
 `setup()` joins the process group (NCCL on CUDA, gloo on CPU). Without RANK everything here is a no-op
 for one process, so the trainer has one code path. Training uses torch's DistributedSampler (seeded,
 `set_epoch`, drop_last); evaluation shards `indices[rank::world]` with no padding, so every sample is

@@ -27,7 +27,6 @@ import json
 import math
 import os
 import platform
-import socket
 import subprocess
 import sys
 import time
@@ -41,7 +40,7 @@ import yaml
 from luseg.atomic import atomic_write, remove_stale_temporaries
 from luseg.config import config_hash, dump_yaml
 from luseg.errors import LusegError
-from luseg.hardware import cpu_features, cpu_name
+from luseg.hardware import machine
 from luseg.nn.weights import load_error
 
 try:
@@ -352,6 +351,7 @@ def environment(device: torch.device, world_size: int = 1) -> dict[str, Any]:
 
     commit = _git("rev-parse", "HEAD")
     status = _git("status", "--porcelain")
+    hardware = machine(device)
     cuda = device.type == "cuda"
     return {
         "git_commit": commit.strip() if commit else None,
@@ -363,12 +363,13 @@ def environment(device: torch.device, world_size: int = 1) -> dict[str, Any]:
         "cudnn": torch.backends.cudnn.version() if cuda else None,
         "numpy": np.__version__,
         "device": str(device),
-        "device_name": torch.cuda.get_device_name(device) if cuda else cpu_name(),
-        "threads": torch.get_num_threads(),
-        "cpu_count": os.cpu_count(),
-        "cpu_flags": cpu_features(),
+        "device_name": hardware["gpu"] or hardware["cpu"],
+        "threads": hardware["threads"],
+        "cpu_count": hardware["cpu_cores"],
+        "cpu_flags": hardware["cpu_flags"],
+        "hardware": hardware,
         "world_size": world_size,
-        "host": socket.gethostname(),
+        "host": hardware["host"],
         "deterministic_algorithms": torch.are_deterministic_algorithms_enabled(),
         "deterministic_warn_only": torch.is_deterministic_algorithms_warn_only_enabled(),
         "cudnn_benchmark": torch.backends.cudnn.benchmark,

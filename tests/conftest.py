@@ -42,7 +42,7 @@ def simulator_frames(n: int = 12, size: tuple[int, int] = (64, 96)) -> Path:
         atexit.register(shutil.rmtree, base, ignore_errors=True)
         root = base / "sim"
         # One rough-terrain family (LR: craters and rocks in every frame), one trajectory.
-        simulate(root, frames=n, size=(size[1], size[0]), scene_list="LR", frames_per_terrain=n, seed=0,
+        simulate(root, frames=n, size=size, scene_list="LR", frames_per_terrain=n, seed=0,
                  workers=1, progress=False)  # fmt: skip
         names = [
             x
@@ -128,3 +128,29 @@ class TinyRGBD(nn.Module):
     def loss(self, outputs, batch):
         ce = F.cross_entropy(outputs["logits"].float(), batch["label"], ignore_index=255)
         return {"total": ce, "ce": ce}
+
+
+# A two-epoch SGD recipe for the tiny test models (sweep and reliability tests write it as recipes/tiny.yaml).
+TINY_RECIPE = """
+train:
+  epochs: 2
+  batch_size: 2
+  optimizer: {name: sgd, lr: 0.05, momentum: 0.9, weight_decay: 0.0}
+  schedule: {name: exponential, gamma: 0.9}
+  grad_clip: null
+  precision: fp32
+  deterministic: true
+eval: {batch_size: 2}
+data: {depth_mode: max, augment: null}
+seed: 0
+"""
+
+
+def assert_refused(capsys, base: list[str], cases: list[tuple[list[str], str]]) -> None:
+    """Each `(extra arguments, message)` of `cases`: `luseg *base *extra` exits 2 with one line holding message."""
+    from luseg.cli import main
+
+    for args, message in cases:
+        assert main([*base, *args]) == 2
+        err = capsys.readouterr().err
+        assert message in err and err.count("\n") == 1, (args, err)

@@ -151,7 +151,7 @@ def write_run(
 
 
 def manifest(name: str, table: str, rows: list[dict], dataset: dict | None = None, **extra) -> None:
-    body = {"schema": "luseg.experiment.sweep/1", "sweep": name, "table": table, "profile": PROFILE,
+    body = {"schema": "luseg.sweep/1", "sweep": name, "table": table, "profile": PROFILE,
             "file": f"experiments/sweeps/{name}.yaml", "seeds": [0, 1], "rows": rows, **extra}  # fmt: skip
     if dataset is not None:
         body["dataset"] = dataset
@@ -236,7 +236,7 @@ def make_runs() -> None:
 def make_expected() -> None:
     import tempfile
 
-    from luseg.report.tables import write_report
+    from luseg.report.cli import write_report
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "reports"

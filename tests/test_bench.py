@@ -6,6 +6,7 @@ import json
 
 import pytest
 import torch
+from conftest import assert_refused
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
@@ -13,13 +14,13 @@ from luseg.atomic import atomic_torch_save
 from luseg.benchmark.bench import (
     REQUIRED_KEYS,
     BenchOptions,
-    PeakMemory,
-    calibrate_batchnorm,
-    parse_models,
+    parse_model,
     parse_precisions,
-    random_batch,
     run_bench,
+    split_models,
 )
+from luseg.benchmark.measure import PeakMemory
+from luseg.benchmark.synthetic import calibrate_batchnorm, random_batch
 from luseg.cli import main
 from luseg.config import resolve
 from luseg.errors import LusegError
@@ -106,9 +107,8 @@ def test_cli_bench_rows_json_and_cost_columns(tmp_path, capsys):
 def test_an_interrupted_bench_keeps_the_finished_rows(tmp_path):
     out = tmp_path / "rows.json"
     opts = BenchOptions(size=(64, 64), precisions=("fp32",), runs=1, warmup=0, profile="smoke")
-    models = parse_models("luseg_rgb,no_such_model")
     with pytest.raises(LusegError, match="no_such_model"):
-        run_bench(models, opts, out, progress=lambda s: None)
+        run_bench(["luseg_rgb", "no_such_model"], opts, out, progress=lambda s: None)
     rows = json.loads(out.read_text())
     assert [r["model"] for r in rows] == ["luseg_rgb"]
 
@@ -117,7 +117,7 @@ def test_an_interrupted_bench_keeps_the_finished_rows(tmp_path):
     "size, message",
     [
         ("100x640", "--size 100x640: height and width must be positive multiples of 32"),
-        ("480", "--size '480': expected HxW"),
+        ("480", "--size '480': expected HEIGHTxWIDTH"),
         ("0x64", "--size 0x64: height and width must be positive multiples of 32"),
     ],
 )
@@ -128,23 +128,24 @@ def test_bad_size_is_a_one_line_error(size, message, capsys):
 
 
 def test_other_argument_errors(capsys):
-    for args, message in [
+    cases = [
         (["--precision", "fp33"], "--precision 'fp33': expected one of fp32"),
-        (["--precision", "tf32"], "--precision tf32: needs --device cuda"),
+        (["--precision", "tf32"], "--precision tf32 needs a CUDA device; on cpu use one of fp32, fp32_cl"),
+        (["--precision", "fp16"], "--precision 'fp16': expected one of fp32, fp32_cl, tf32, bf16, fast_fp32"),
+        (["--threads", "0"], "--threads 0: must be >= 1"),
         (["--runs", "0"], "--runs 0: must be >= 1"),
         (["--model", "luseg[a=1"], "unbalanced brackets"),
-    ]:
-        assert main(["bench", "--model", "luseg", "--profile", "smoke", *args]) == 2
-        err = capsys.readouterr().err
-        assert message in err and err.count("\n") == 1
+    ]
+    assert_refused(capsys, ["bench", "--model", "luseg", "--profile", "smoke"], cases)
     assert main(["bench"]) == 2 and "give --model" in capsys.readouterr().err
     if not torch.cuda.is_available():
         assert main(["bench", "--model", "luseg", "--device", "cuda"]) == 2
-        assert "no CUDA device is available" in capsys.readouterr().err
+        assert "--device cuda: CUDA is not available" in capsys.readouterr().err
 
 
 def test_parse_models_and_precisions():
-    assert parse_models("luseg, inconseg[model.encoder_depth=18;model.num_classes=3],clft") == [
+    specs = split_models("luseg, inconseg[model.encoder_depth=18;model.num_classes=3],clft")
+    assert [parse_model(s) for s in specs] == [
         ("luseg", "luseg", []),
         (
             "inconseg[model.encoder_depth=18;model.num_classes=3]",
@@ -154,8 +155,10 @@ def test_parse_models_and_precisions():
         ("clft", "clft", []),
     ]
     assert parse_precisions("fp32, fast,fast_compile", CPU) == ["fp32", "fast", "fast_compile"]
-    with pytest.raises(LusegError, match="cuda_graphs: needs --device cuda"):
+    with pytest.raises(LusegError, match="cuda_graphs needs a CUDA device"):
         parse_precisions("cuda_graphs", CPU)
+    with pytest.raises(LusegError, match="expected NAME or NAME"):
+        parse_model("luseg[a=1")  # a spec given to run_bench directly, without split_models
 
 
 def test_peak_memory_sees_a_large_allocation():

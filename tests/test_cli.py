@@ -34,3 +34,12 @@ def test_lusegerror_becomes_exit_2(monkeypatch, capsys):
 def test_console_help_runs():
     out = subprocess.run([sys.executable, "-m", "luseg.cli", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "usage: luseg" in out.stdout
+
+
+def test_one_entry_point_holds_train_and_evaluate():
+    # `torchrun -m luseg.cli train|evaluate ...` is the DDP entry point: no per-module main() wrappers.
+    parser = build_parser()
+    assert (
+        parser.parse_args(["train", "--model", "m", "--out", "r"]).handler.__module__ == "luseg.training.cli"
+    )
+    assert parser.parse_args(["evaluate", "RUN"]).handler.__module__ == "luseg.evaluation.cli"

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import torch
 
+from luseg.bootstrap import bootstrap_miou, group_sums, paired_bootstrap_difference, terrain_of
 from luseg.config import resolve
 from luseg.data.depth import normalise
 from luseg.errors import LusegError
 from luseg.losses import cross_entropy, lovasz_softmax, segmentation_loss
-from luseg.metrics import bootstrap_miou, group_sums, paired_bootstrap_difference, terrain_of
 from luseg.models.luseg import load_teacher
 from luseg.models.registry import build_model
 from luseg.nn.blocks import UpBlock

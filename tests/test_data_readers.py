@@ -9,6 +9,7 @@ import torch
 from test_data_util import H, W, file_of, make_dataset, sample_arrays, write_png
 
 from luseg.data import NPO, LunarSeg, build_dataset, check_item
+from luseg.data.lunarseg import splits_of
 from luseg.errors import DatasetError, LusegError
 
 
@@ -96,6 +97,13 @@ def test_depth_metres_helper(tmp_path):
     assert LunarSeg(eight, "train").depth_metres(0) is None
 
 
+def refused(root, file: str, text: str, match: str) -> None:
+    """Writing `text` to `root/file` makes the train split unreadable with an error matching `match`."""
+    (root / file).write_text(text)
+    with pytest.raises(DatasetError, match=match):
+        LunarSeg(root, "train")
+
+
 def test_scenes_from_csv(tmp_path):
     root = make_dataset(tmp_path)
     (root / "scenes.csv").write_text("name,scene\na,HF\nb,LR\nc,HR\nd,LF\ne,HF\nf,\n")
@@ -103,12 +111,19 @@ def test_scenes_from_csv(tmp_path):
     test = LunarSeg(root, "test")
     assert test.scenes == ["HF", ""] and test[0]["scene"] == "HF"
     assert LunarSeg(root, "train", limit=2).scenes == ["HF", "LR"]
-    (root / "scenes.csv").write_text("a,HF\nb,LR\n")  # header optional; c has no row
-    with pytest.raises(DatasetError, match=r"scenes\.csv: no row for sample 'c'"):
-        LunarSeg(root, "train")
-    (root / "scenes.csv").write_text("name,scene\na,XX\n")
-    with pytest.raises(DatasetError, match=r"scenes\.csv: line 2: unknown scene 'XX'"):
-        LunarSeg(root, "train")
+    refused(
+        root, "scenes.csv", "a,HF\nb,LR\n", r"scenes\.csv: no row for sample 'c'"
+    )  # header optional; c has no row
+    refused(root, "scenes.csv", "name,scene\na,XX\n", r"scenes\.csv: line 2: unknown scene 'XX'")
+
+
+def test_splits_of_reads_every_present_split(tmp_path):
+    root = make_dataset(tmp_path, splits={"train": ["a", "b"], "test": ["c"]})  # no validation.txt
+    present = splits_of(root)
+    assert list(present) == ["train", "test"] and present["test"].names == ["c"]
+    assert all(isinstance(ds, LunarSeg) and ds.size is None and ds.augment is None for ds in present.values())
+    with pytest.raises(DatasetError, match=r"no split file"):
+        splits_of(tmp_path / "empty")
 
 
 def test_scenes_from_per_scene_split_files(tmp_path):
@@ -119,12 +134,8 @@ def test_scenes_from_per_scene_split_files(tmp_path):
     assert LunarSeg(root, "test").scenes == ["", ""]  # no per-scene files for test
     hf = LunarSeg(root, "train_HF")  # a per-scene list used as a split
     assert hf.names == ["a", "c"] and hf.scenes == ["HF", "HF"]
-    (root / "train_HR.txt").write_text("b\n")
-    with pytest.raises(DatasetError, match=r"train_LR\.txt: name 'b' is also in train_HR\.txt"):
-        LunarSeg(root, "train")
-    (root / "train_HR.txt").write_text("zz\n")
-    with pytest.raises(DatasetError, match=r"train_HR\.txt: name 'zz' is not in train\.txt"):
-        LunarSeg(root, "train")
+    refused(root, "train_HR.txt", "b\n", r"train_LR\.txt: name 'b' is also in train_HR\.txt")
+    refused(root, "train_HR.txt", "zz\n", r"train_HR\.txt: name 'zz' is not in train\.txt")
 
 
 def test_limit_and_blank_lines(tmp_path):

@@ -1,7 +1,8 @@
 """Data-parallel training and evaluation with 2 CPU processes (gloo, file:// rendezvous; tooling §6.1).
 
 `torch.multiprocessing.spawn` starts the ranks in-process (no port, no torchrun); each worker joins
-the group itself, so `luseg.distributed.setup()` picks up the existing group. The real torchrun path
+the group itself, so `luseg.distributed.setup()` picks up the existing group. The real torchrun path,
+`torchrun --standalone --nproc-per-node 2 -m luseg.cli train ...` then `... -m luseg.cli evaluate RUN`,
 is `nox -s ddp_smoke` (luseg/training/ddp_check.py).
 """
 

@@ -1,4 +1,4 @@
-"""Evaluation (luseg.evaluation.evaluate) and single-frame prediction (luseg.evaluation.predict): issue 4 item 7."""
+"""Evaluation, single-frame prediction and their CLI (luseg.evaluation): issue 4 item 7."""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""The fast inference path (luseg.inference.fast, issue 7 item 2): BatchNorm folding, dtype/format, graphs, parity."""
+"""The fast inference path (luseg.inference.fast / fold / trace, issue 7 item 2): BatchNorm folding,
+dtype/format, graphs, parity (luseg.benchmark.parity)."""
 
 from __future__ import annotations
 
@@ -10,18 +11,13 @@ import pytest
 import torch
 from torch import nn
 
-from luseg.benchmark.bench import calibrate_batchnorm, random_batch
+from luseg.benchmark.parity import parity
+from luseg.benchmark.synthetic import calibrate_batchnorm, random_batch
 from luseg.config import resolve
 from luseg.errors import LusegError
-from luseg.inference.fast import (
-    count_norms,
-    fast_inference,
-    find_fold_pairs,
-    fold_into,
-    inference_graph,
-    make_fast,
-    parity,
-)
+from luseg.inference.fast import fast_inference, make_fast
+from luseg.inference.fold import count_norms, find_fold_pairs, fold_into
+from luseg.inference.trace import inference_graph
 from luseg.models import build_model, list_models
 
 CPU = torch.device("cpu")
@@ -188,7 +184,7 @@ def test_a_fold_that_fails_its_check_is_undone(monkeypatch):
         with torch.no_grad():
             layer.bias.add_(1.0)  # a bug in the fold
 
-    monkeypatch.setattr("luseg.inference.fast.fold_into", wrong_fold)
+    monkeypatch.setattr("luseg.inference.fold.fold_into", wrong_fold)
     with pytest.warns(UserWarning, match="rewrites undone"):
         fast = make_fast(net, batch, dtype="fp32", channels_last=False)
     assert fast.report.folded == 0 and fast.report.norms_left == 7

@@ -211,8 +211,8 @@ def test_cli_import_then_predict_logits_reproduce_the_forward(released, tmp_path
 
 
 def test_imported_run_is_evaluated_and_reported_like_a_trained_run(released, tmp_path, capsys):
-    from luseg.report.tables import build_tables
-    from luseg.viz.viewer import label_configs
+    from luseg.report.build import build_tables
+    from luseg.viz.selection import label_configs
 
     path, _, _ = released
     runs = tmp_path / "runs"

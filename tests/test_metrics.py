@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import torch
 
+from luseg.bootstrap import bootstrap_miou
 from luseg.errors import LusegError
 from luseg.metrics import (
     ConfusionMatrix,
     SplitCounts,
     absent_classes,
     batch_confusion,
-    bootstrap_miou,
     compute_metrics,
 )
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
-from conftest import TinyRGBD
+from conftest import TINY_RECIPE, TinyRGBD
 
 import luseg.training.trainer
 from luseg.cli import main
@@ -34,20 +34,6 @@ try:
     register_model("gated_tiny")(TinyRGBD)  # the driver's model, without the gate
 except LusegError:
     pass
-
-RECIPE = """
-train:
-  epochs: 2
-  batch_size: 2
-  optimizer: {name: sgd, lr: 0.05, momentum: 0.9, weight_decay: 0.0}
-  schedule: {name: exponential, gamma: 0.9}
-  grad_clip: null
-  precision: fp32
-  deterministic: true
-eval: {batch_size: 2}
-data: {depth_mode: max, augment: null}
-seed: 0
-"""
 
 DRIVER = """
 import os
@@ -95,7 +81,7 @@ def setup(tmp_path_factory):
     exp = base / "experiments"
     for sub in ("models", "recipes", "profiles", "datasets", "sweeps"):
         (exp / sub).mkdir(parents=True)
-    (exp / "recipes" / "tiny.yaml").write_text(RECIPE)
+    (exp / "recipes" / "tiny.yaml").write_text(TINY_RECIPE)
     (exp / "models" / "tiny.yaml").write_text(
         "model: {name: gated_tiny}\nrecipes: {reference: recipes/tiny.yaml}\n"
     )
@@ -234,7 +220,7 @@ BAD_SETS = [
     ("seed=abc", "seed: expected an integer >= 0"),
     ("threads=abc", "threads: expected an integer >= 1 or null"),
     ("train=5", "train: expected a mapping, got 5"),
-    ("model.embed_dim=abc", "model.embed_dim: expected an integer >= 1"),
+    ("model.num_classes=abc", "model.num_classes: expected an integer >= 1"),  # a key gated_tiny takes
     ("train.grad_clip=abc", "train.grad_clip: expected a number >= 0 or null"),
     ("train.epochs=2.5", "train.epochs: expected an integer >= 1, got 2.5 (float)"),
     ("train.deterministic=maybe", "train.deterministic: expected true or false, got 'maybe'"),

@@ -1,4 +1,4 @@
-"""Tables I–V from run artefacts (luseg.report.tables; issue 6 item 3, DESIGN §3.8).
+"""Tables I–V from run artefacts (luseg.report; issue 6 item 3, DESIGN §3.8).
 
 The golden test rebuilds the tables from the fixture runs folder tests/fixtures/runs (written by
 tests/make_report_fixture.py) and compares them byte for byte with tests/fixtures/expected/. The other
@@ -18,10 +18,23 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from luseg.bootstrap import bootstrap_miou
 from luseg.cli import main as cli_main
 from luseg.errors import LusegError
-from luseg.metrics import SplitCounts, bootstrap_miou, compute_metrics
-from luseg.report.tables import TABLES, build_tables, markdown_table, write_report
+from luseg.metrics import SplitCounts, compute_metrics
+from luseg.report.bench_rows import config_size
+from luseg.report.build import build_tables
+from luseg.report.cli import write_report
+from luseg.report.contents import TABLES
+from luseg.report.stats import mean_std
+from luseg.report.table import (
+    Table,
+    markdown_table,
+    mean_std_column,
+    mean_std_text,
+    number_column,
+    text_column,
+)
 
 HERE = Path(__file__).resolve().parent
 FIXTURE = HERE / "fixtures" / "runs"
@@ -182,7 +195,7 @@ def test_without_manifests_rows_are_grouped_by_config_and_teachers_left_out(tmp_
     tables, _ = build_tables(runs, tmp_path / "reports", "smoke")
     md = tables["main"].markdown()
     assert "no sweep manifest" in md
-    labels = [r[0] for r in tables["main"].rows]
+    labels = tables["main"].methods
     assert labels == ["PotCrackSeg", "CLFT", "InconSeg", "LuSeg"]  # the luseg_rgb teachers are not rows
     assert table_row(md, "LuSeg")[1] == "0,1"
 
@@ -194,7 +207,7 @@ def test_profile_must_be_named_when_several_exist(tmp_path):
     with pytest.raises(LusegError, match="pass --profile"):
         build_tables(runs, tmp_path / "reports")
     tables, _ = build_tables(runs, tmp_path / "reports", "smoke")
-    assert tables["main"].rows
+    assert not tables["main"].frame.empty
 
 
 def test_markdown_table_pads_and_aligns():
@@ -202,10 +215,43 @@ def test_markdown_table_pads_and_aligns():
     assert text == "| Method |  mIoU |\n| ------ | ----: |\n| A      |  1.00 |\n| Longer | 10.00 |\n"
 
 
+def test_one_frame_renders_to_markdown_and_csv_with_fixed_formats():
+    columns = [text_column("Method", "method"), mean_std_column("mIoU", "mIoU"), number_column("ms", "ms")]
+    records = [
+        {
+            "method": "A, b",
+            "mIoU_mean": 51.38992,
+            "mIoU_std": 1.3115,
+            "ms": 22.5,
+            "runs": ["r1", "r2"],
+            "n": 3,
+        },
+        {"method": "C", "mIoU_mean": 40.0, "mIoU_std": math.nan, "ms": None, "runs": [], "n": None},
+    ]
+    names = ["method", "mIoU_mean", "mIoU_std", "ms", "runs", "n"]
+    table = Table.of("t", "T", ["- x"], names, records, columns=columns, csv_formats={"ms": ".2f"})
+    assert table.csv() == (
+        'method,mIoU_mean,mIoU_std,ms,runs,n\n"A, b",51.3899,1.3115,22.50,r1 r2,3\nC,40.0000,,,,\n'
+    )
+    assert table.markdown() == (
+        "# T\n\n- x\n\n| Method |         mIoU |    ms |\n| ------ | -----------: | ----: |\n"
+        "| A, b   | 51.39 ± 1.31 | 22.50 |\n| C      |        40.00 |   n/a |\n"
+    )
+    with pytest.raises(ValueError, match="extra"):
+        Table.of("t", "T", [], ["method"], [{"method": "A", "extra": 1}])
+
+
+def test_bench_sizes_read_height_first_from_lists_and_text():
+    assert config_size([64, 96]) == config_size("64x96") == (64, 96)
+    assert config_size(None) is None
+    with pytest.raises(LusegError, match="HEIGHTxWIDTH"):
+        config_size("64 by 96")
+
+
 # --- command line and figures ------------------------------------------------------------------------
 
 
-def test_luseg_report_cli_and_python_m_write_tables_and_figures(tmp_path, capsys):
+def test_luseg_report_cli_in_process_and_as_a_subprocess_write_tables_and_figures(tmp_path, capsys):
     out = tmp_path / "reports"
     assert cli_main(["report", "--runs", str(FIXTURE), "--out", str(out), "--profile", "smoke"]) == 0
     assert "wrote" in capsys.readouterr().out
@@ -216,7 +262,7 @@ def test_luseg_report_cli_and_python_m_write_tables_and_figures(tmp_path, capsys
     for name in ("main.md", "runtime.csv"):
         assert (out / "tables" / name).read_bytes() == (EXPECTED / name).read_bytes()
     rc = subprocess.run(
-        [sys.executable, "-m", "luseg.report.tables", "--runs", str(FIXTURE), "--out", str(tmp_path / "m"),
+        [sys.executable, "-m", "luseg.cli", "report", "--runs", str(FIXTURE), "--out", str(tmp_path / "m"),
          "--profile", "smoke", "--no-figures"],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
@@ -227,9 +273,10 @@ def test_luseg_report_cli_and_python_m_write_tables_and_figures(tmp_path, capsys
 
 
 def test_metric_means_skip_nan_seeds():
-    from luseg.report.tables import cell, mean_std
-
-    assert cell([0.5, math.nan]) == "50.00"
-    assert cell([]) == "n/a"
+    m, s, n = mean_std([0.5, math.nan])
+    assert (m, n) == (0.5, 1) and math.isnan(s)
+    assert mean_std_text(100 * m, 100 * s) == "50.00"
+    assert mean_std_text(*mean_std([])[:2]) == "n/a"
     m, s, n = mean_std([0.1, 0.3])
     assert (round(m, 6), round(s, 6), n) == (0.2, round(float(np.std([0.1, 0.3], ddof=1)), 6), 2)
+    assert mean_std_text(100 * m, 100 * s) == f"20.00 ± {100 * s:.2f}"

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from luseg.cli import main
-from luseg.experiment.reproduce import reproduce
+from luseg.reproduce import reproduce
 
 METHODS = ("PotCrackSeg", "CLFT", "InconSeg", "LuSeg")
 ABLATION = ("Depth only", "RGB only", "no CDFM", "contrast source rgb")
@@ -18,7 +18,7 @@ ABLATION = ("Depth only", "RGB only", "no CDFM", "contrast source rgb")
 def test_smoke_pipeline(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     runs, reports = Path("runs"), Path("reports")
-    assert reproduce("smoke", runs, reports) == 0
+    assert reproduce("smoke", runs_root=runs, reports=reports) == 0
 
     main_md = (reports / "tables" / "main.md").read_text()
     for method in METHODS:
@@ -37,7 +37,7 @@ def test_smoke_pipeline(tmp_path, monkeypatch):
 
     # Rerunning is a no-op: every run is skipped, the tables come out byte-identical.
     before = {p: p.read_bytes() for p in (reports / "tables").iterdir()}
-    assert reproduce("smoke", runs, reports) == 0
+    assert reproduce("smoke", runs_root=runs, reports=reports) == 0
     assert {p: p.read_bytes() for p in (reports / "tables").iterdir()} == before
 
     # Every model of the main sweep side by side in one rerun recording.

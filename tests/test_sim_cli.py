@@ -34,7 +34,7 @@ def tiny_config(tmp_path_factory) -> Path:
 
 
 def simulate(out: Path, cfg: Path, *extra: str) -> int:
-    args = ["simulate", "--out", str(out), "--frames", "12", "--size", "64x48", "--seed", "3"]
+    args = ["simulate", "--out", str(out), "--frames", "12", "--size", "48x64", "--seed", "3"]
     return main([*args, "--config", str(cfg), "--quiet", *extra])
 
 
@@ -84,6 +84,8 @@ def test_layout_and_encodings(runs):
     assert sorted(split_names) == names
     per_scene = sorted(n for p in root.glob("*_*.txt") for n in p.read_text().split())
     assert per_scene == names
+    # --size is HEIGHTxWIDTH (luseg.data.size); simulate.json keeps its [W, H] record, read by the report.
+    assert json.loads((root / "simulate.json").read_text())["size"] == [64, 48]
 
 
 def test_splits_are_terrain_disjoint(runs):
@@ -183,7 +185,7 @@ def test_plan_reproduces_the_paper_proportions():
 def test_interrupted_run_leaves_no_torn_files(tmp_path, tiny_config, sig):
     out = tmp_path / "cut"
     # Enough frames that the run is still going when the signal comes, even on a fast, quiet machine.
-    cmd = [sys.executable, "-m", "luseg.cli", "simulate", "--out", str(out), "--frames", "2000", "--size", "64x48",
+    cmd = [sys.executable, "-m", "luseg.cli", "simulate", "--out", str(out), "--frames", "2000", "--size", "48x64",
            "--config", str(tiny_config), "--workers", "1", "--quiet"]  # fmt: skip
     # A job started in the background inherits an ignored SIGINT (and Python then keeps it ignored):
     # restore the default so the simulator sees Ctrl-C whatever launched the test run.

@@ -114,3 +114,22 @@ def test_profile_lut_matches_the_diffusion_table():
     assert craters.ft_profile(np.array([0.0, 0.98, 1.5]))[[0, 1, 2]] == pytest.approx(
         [-0.181, 0.0368, 0.0], abs=1e-3
     )
+
+
+def test_clearance_travels_in_the_parameters():
+    """The clearance is read from the family's parameters by labels.py, nowhere else (issue 13 item 6)."""
+    from data_tools.sim import landscape
+
+    params = scenes.family_params(scenes.load_presets(), "LR")
+    params["terrain"].update(size=384, coarse_size=256)
+    tables = {}
+    for clearance in (0.05, 0.40):
+        params["labels"]["clearance_m"] = clearance
+        assert labels.clearance(params) == clearance
+        assert labels.rule_record(params, np.array([5, 3, 2]))["clearance_m"] == clearance
+        terrain, _, _ = landscape.build(params, 0, 0, 3)
+        tables[clearance] = terrain
+    for clearance, t in tables.items():
+        np.testing.assert_array_equal(t.craters["hazard"], t.craters["depth"] >= clearance)
+        np.testing.assert_array_equal(t.rocks["positive"], t.rocks["exposed_height"] >= clearance)
+    assert tables[0.05].craters["hazard"].sum() > tables[0.40].craters["hazard"].sum()

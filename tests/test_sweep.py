@@ -1,4 +1,4 @@
-"""Sweeps (luseg.experiment.sweep; issue 6 item 2, DESIGN §3.6-3.7, tooling spec §6.2).
+"""Sweeps (luseg.experiment: spec, plan, execute, cli; issue 6 item 2, DESIGN §3.6-3.7, tooling spec §6.2).
 
 Plan tests expand the project's real sweep files (no training). Execution tests train tiny registered
 models for real on a toy LunarSeg-layout dataset in tmp_path: a plain model, a "student" that needs it
@@ -15,18 +15,13 @@ from argparse import Namespace
 from pathlib import Path
 
 import pytest
-from conftest import TinyRGBD
+from conftest import TINY_RECIPE, TinyRGBD
 
 from luseg.config import EXPERIMENTS, resolve
 from luseg.errors import LusegError
-from luseg.experiment.sweep import (
-    build_plan,
-    format_plan,
-    parse_shard,
-    run_sweep,
-    select_shard,
-    simulate_command,
-)
+from luseg.experiment.cli import format_plan, run_sweep
+from luseg.experiment.datasets import generate, load_dataset, simulate_hint
+from luseg.experiment.plan import BenchJob, build_plan, parse_shard, select_shard
 from luseg.models.registry import register_model
 from luseg.runs import Run, run_id
 from luseg.training.ddp_check import write_toy_dataset
@@ -63,24 +58,11 @@ for _name, _cls in (
     except LusegError:  # imported twice under another module name
         pass
 
-RECIPE = """
-train:
-  epochs: 2
-  batch_size: 2
-  optimizer: {name: sgd, lr: 0.05, momentum: 0.9, weight_decay: 0.0}
-  schedule: {name: exponential, gamma: 0.9}
-  precision: fp32
-  deterministic: true
-eval: {batch_size: 2}
-data: {depth_mode: max, augment: null}
-seed: 0
-"""
-
 
 def write_experiments(root: Path, data_root: Path) -> Path:
     for sub in ("models", "recipes", "profiles", "datasets", "sweeps"):
         (root / sub).mkdir(parents=True)
-    (root / "recipes" / "tiny.yaml").write_text(RECIPE)
+    (root / "recipes" / "tiny.yaml").write_text(TINY_RECIPE)
     models = {
         "tiny": "model: {name: sweep_tiny}",
         "student": "teacher_model: tiny\nmodel: {name: sweep_student, teacher_checkpoint: null}",
@@ -179,14 +161,15 @@ def test_every_project_sweep_file_expands(profile, tmp_path):
     assert [r["run_id"] for r in plan.manifests["per_scene"]["rows"]] == [
         r["run_id"] for r in plan.manifests["main"]["rows"]
     ]
-    assert plan.item(f"bench-{profile}.json").bench_args[:4] == ["--model", "potcrackseg,clft,inconseg,luseg,"
-                                                                 "luseg_rgb,luseg_depth", "--profile", profile]  # fmt: skip
+    job = plan.item(f"bench-{profile}.json").bench
+    assert job.models == ("potcrackseg", "clft", "inconseg", "luseg", "luseg_rgb", "luseg_depth")
+    assert job.profile == profile and job.batch == 1 and job.precisions[0] == "fp32" and job.device is None
     with_npo = build_plan(files, profile, npo_root=str(tmp_path))
     npo = [i for i in with_npo.items if i.folder == "npo"]
     assert npo and all(
         i.config["data"]["dataset"] == "npo" and i.config["data"]["root"] == str(tmp_path) for i in npo
     )
-    assert "luseg simulate --out" in " ".join(simulate_command(plan.roots["main"]["dataset"], profile))
+    assert simulate_hint(plan.roots["main"]["dataset"], profile).startswith("luseg simulate --out data/")
     text = format_plan(plan, tmp_path / "runs")
     assert "new" in text and "per_scene: reuses" in text and not (tmp_path / "runs").exists()
 
@@ -338,22 +321,55 @@ def test_runtime_sweep_calls_bench_once_per_profile(setup, tmp_path):
     experiments, _ = setup
     path = experiments / "sweeps" / "rt.yaml"
     path.write_text(
-        "name: runtime\ntable: runtime\nmodels: [tiny]\nbench: {tiny: {size: [32, 32], batch: 1, runs: 2}}\n"
+        "name: runtime\ntable: runtime\nmodels: [tiny]\n"
+        "bench: {tiny: {size: [32, 32], batch: 1, runs: 2, precision: [fp32]}}\n"
     )
     calls = []
 
-    def fake_bench(argv):
-        calls.append(argv)
-        out = Path(argv[argv.index("--json") + 1])
+    def fake_bench(job, out):
+        calls.append(job)
         out.write_text(json.dumps([{"model": "tiny", "median_ms": 1.0, "device": "cpu"}]))
-        return 0
+
+    def no_json(job, out):
+        pass
+
+    def broken(job, out):
+        out.write_text("[")
+        raise RuntimeError("bench exploded")
 
     runs = tmp_path / "runs"
     rc, _ = sweep([path], experiments, runs, bench=fake_bench)
     assert rc == 0 and (runs / "runtime" / "bench-tiny.json").is_file()
-    assert calls[0][:8] == ["--model", "tiny", "--profile", "tiny", "--size", "32x32", "--batch", "1"]
+    # The sweep's --device (here cpu) reaches the bench when the settings name none.
+    assert calls == [
+        BenchJob(("tiny",), "tiny", size=(32, 32), batch=1, runs=2, precisions=("fp32",), device="cpu")
+    ]
     rc, out = sweep([path], experiments, runs, bench=fake_bench)
     assert rc == 0 and len(calls) == 1 and "done, skipped" in out
     (runs / "runtime" / "bench-tiny.json").unlink()
-    rc, out = sweep([path], experiments, runs, bench=lambda argv: 3)
-    assert rc == 1 and "exited with code 3" in out and not (runs / "runtime" / "bench-tiny.json").exists()
+    rc, out = sweep([path], experiments, runs, bench=no_json)
+    assert rc == 1 and "wrote no JSON" in out and not (runs / "runtime" / "bench-tiny.json").exists()
+    rc, out = sweep([path], experiments, runs, bench=broken)
+    assert rc == 1 and "FAILED (RuntimeError: bench exploded)" in out
+    assert not list((runs / "runtime").glob("*bench-tiny.json*"))  # no torn or temporary file left
+    # The real benchmark, called through its Python API, writes the rows the runtime table reads.
+    rc, out = sweep([path], experiments, runs)
+    rows = json.loads((runs / "runtime" / "bench-tiny.json").read_text())
+    assert rc == 0 and [(r["model"], r["precision"], r["size"], r["runs"]) for r in rows] == [
+        ("tiny", "fp32", [32, 32], 2)
+    ]
+    path.write_text("name: runtime\nmodels: [tiny]\nbench: {tiny: {size: [32, 32], batchsize: 1}}\n")
+    with pytest.raises(LusegError, match=r"rt\.yaml: bench\.tiny: unknown key\(s\) batchsize"):
+        build_plan([path], "tiny", experiments=experiments)
+
+
+def test_generate_makes_the_missing_simulated_dataset(setup, tmp_path):
+    experiments, _ = setup
+    toy = load_dataset("toy", experiments)
+    root = tmp_path / "made"
+    summary = generate(toy, "tiny", root)
+    assert summary["frames"] == 12 and (root / "train.txt").is_file() and (root / "simulate.json").is_file()
+    names = (root / "train.txt").read_text().split()
+    assert names and all((root / "label" / f"{n}.png").is_file() for n in names)
+    with pytest.raises(LusegError, match="not a simulated dataset"):
+        generate({**toy, "release": "real"}, "tiny", tmp_path / "other")

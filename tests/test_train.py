@@ -1,4 +1,4 @@
-"""The generic trainer (luseg.training.trainer), optimizers and schedules (luseg.training.optim): issue 4 items 5-6.
+"""The generic trainer (luseg.training), optimizers and schedules (luseg.training.optim): issue 4 items 5-6.
 
 A tiny registered model (one conv + BN + dropout + 1x1 head, cross-entropy) trains on a toy
 LunarSeg-layout dataset written to tmp, so every test trains for real in about a second. The helpers
@@ -21,6 +21,7 @@ import yaml
 from torch import nn
 
 import luseg.atomic
+import luseg.training.checkpoint
 import luseg.training.trainer
 from luseg.config import resolve
 from luseg.errors import LusegError
@@ -251,14 +252,14 @@ def test_resume_is_bitwise_equal_to_an_uninterrupted_run(setup, tmp_path):
 
 def test_a_signal_while_saving_waits_until_the_checkpoint_is_written(setup, tmp_path, monkeypatch):
     experiments, _ = setup
-    real = luseg.training.trainer.atomic_torch_save
+    real = luseg.training.checkpoint.atomic_torch_save
 
     def save_with_signal(obj, path):
         if Path(path).name == "last.pt" and obj["epoch"] == 2:
             os.kill(os.getpid(), signal.SIGINT)  # Ctrl-C arrives while epoch 2 is being saved
         real(obj, path)
 
-    monkeypatch.setattr(luseg.training.trainer, "atomic_torch_save", save_with_signal)
+    monkeypatch.setattr(luseg.training.checkpoint, "atomic_torch_save", save_with_signal)
     with pytest.raises(TrainingInterrupted, match="holds the end of epoch 2/3"):
         train(tiny_config(experiments), tmp_path / "run", experiments=experiments)
     run = Run(tmp_path / "run")
@@ -387,7 +388,7 @@ def test_schedules():
 def test_luseg_trains_its_stage1_teacher_first_then_reuses_it(tmp_path, capsys):
     from luseg.evaluation.evaluate import inference_config
     from luseg.models.registry import build_model
-    from luseg.training.trainer import stage1_config, teacher_from_run
+    from luseg.training.teacher import stage1_config, teacher_from_run
 
     data = write_toy_dataset(tmp_path / "toy", n_train=4, n_val=2, n_test=2, size=(32, 32))
     small = {"data.root": str(data), "data.size": [32, 32], "train.batch_size": 2, "eval.batch_size": 2}

@@ -1,4 +1,4 @@
-"""`luseg view` and its logging functions (luseg.viz.viewer; issue 6 item 5, tooling spec §1.6).
+"""`luseg view` and the viewer layer luseg.viz (issue 6 item 5, tooling spec §1.6).
 
 Headless: recordings are written to tmp, read back with `rerun.chunk.RrdReader` and checked with
 `rerun rrd verify`; the viewer is never spawned. The end-to-end test trains two tiny registered
@@ -30,20 +30,11 @@ from luseg.models.registry import register_model
 from luseg.runs import Run
 from luseg.training.ddp_check import write_toy_dataset
 from luseg.training.trainer import train
-from luseg.viz.viewer import (
-    ERROR_CLASSES,
-    Frame,
-    curve_points,
-    error_map,
-    find_runs,
-    frame_miou,
-    label_configs,
-    models_from_labels,
-    select_runs,
-    sheet_shape,
-    write_recording,
-    write_sheet,
-)
+from luseg.viz.error_map import ERROR_CLASSES, error_map, frame_miou
+from luseg.viz.frames import Frame
+from luseg.viz.rerun_log import curve_points, write_recording
+from luseg.viz.selection import find_runs, label_configs, models_from_labels, select_runs
+from luseg.viz.sheet import sheet_shape, write_sheet
 
 RERUN_CLI = Path(sys.executable).parent / "rerun"
 

@@ -15,6 +15,8 @@ import functools
 import cv2
 import numpy as np
 
+from data_tools.sim.labels import hazardous_crater
+
 TRASK_C = 10**-1.1  # N(>D) = C D^-2 per m² (Trask 1966 equilibrium)
 FT_DEPTH = 0.218  # rim-to-floor depth / D of the F&T profile
 R_MAX = 4.0  # LUT domain in crater radii
@@ -129,7 +131,7 @@ def crater_table(
         "angle": rng.uniform(0.0, np.pi, n),
         "jitter": rng.normal(0.0, jit / 2.0, (n, len(JITTER_K), 2)),
         "fresh": sigma < 0.035,
-        "hazard": depth >= clearance,
+        "hazard": hazardous_crater(depth, clearance),
     }
 
 
@@ -154,7 +156,7 @@ def planted_table(items: list[dict], clearance: float) -> dict[str, np.ndarray]:
         "angle": np.zeros(n),
         "jitter": np.zeros((n, len(JITTER_K), 2)),
         "fresh": SIGMA_LEVELS[level] < 0.035,
-        "hazard": depth >= clearance,
+        "hazard": hazardous_crater(depth, clearance),
     }
 
 

@@ -6,9 +6,16 @@ exposed height >= clearance; negative (1) inside the rim crest of a crater whose
 positive wins over negative; sky and everything else background (0). Shadows are no class: a shadowed point keeps
 its surface's label. The margins are bilinear (sub-texel boundaries; looked up only near class boundaries, where
 they can differ from the nearest texel's class), instance ids nearest.
+
+The clearance is one value in the simulator parameters (`labels.clearance_m`, overridden by `--clearance-m`):
+this module reads it (`clearance`) and applies it (`positive_rock`, `hazardous_crater`) when the terrain's label
+layers are baked, and writes the rule into every frame's metadata (`rule_record`).
 """
 
 from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -16,6 +23,32 @@ from data_tools.sim.render import Geometry
 from data_tools.sim.terrain import Terrain, remap_points
 
 BACKGROUND, NEGATIVE, POSITIVE = 0, 1, 2
+
+
+def clearance(params: Mapping[str, Any]) -> float:
+    """The obstacle clearance (m) of a family's resolved parameters: h_pos = d_neg (spec §6.2)."""
+    return float(params["labels"]["clearance_m"])
+
+
+def positive_rock(exposed_height: np.ndarray, clearance_m: float) -> np.ndarray:
+    """Rocks whose exposed height above the surrounding ground reaches the clearance are positive obstacles."""
+    return np.asarray(exposed_height) >= clearance_m
+
+
+def hazardous_crater(depth: np.ndarray, clearance_m: float) -> np.ndarray:
+    """Craters whose rim-to-floor depth reaches the clearance are negative obstacles (inside the rim crest)."""
+    return np.asarray(depth) >= clearance_m
+
+
+def rule_record(params: Mapping[str, Any], class_pixels: np.ndarray) -> dict:
+    """The label rule as a frame's metadata records it: the clearance used and the class pixel counts."""
+    return {
+        "clearance_m": clearance(params),
+        "positive": "rock surface, exposed height above the ring median >= clearance",
+        "negative": "inside the rim crest (r/R <= 1) of a crater with rim-to-floor depth >= clearance",
+        "priority": "positive > negative > background; sky and shadow are background",
+        "class_pixels": [int(c) for c in class_pixels],
+    }
 
 
 def label_frame(geom: Geometry, terrain: Terrain) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -27,6 +60,8 @@ def label_frame(geom: Geometry, terrain: Terrain) -> tuple[np.ndarray, np.ndarra
     crater = np.zeros(n, np.int32)
     fine = np.flatnonzero(geom.in_fine)
     if terrain.labels is not None and fine.size:
+        if fine.size == n:  # every point on the fine tile (most frames): slices, not gathers
+            fine = slice(None)
         pts = geom.points[fine]
         tile = terrain.fine
         mx, my = tile.pixel(pts[:, 0], pts[:, 1])

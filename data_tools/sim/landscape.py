@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from data_tools.sim import craters, rocks
+from data_tools.sim import craters, labels, rocks
 from data_tools.sim import rocks as rocks_mod
 from data_tools.sim.scenes import draw, draw_int
 from data_tools.sim.terrain import Terrain, Tile, albedo_map, detail_texture, edge_taper, relief
@@ -175,9 +175,10 @@ def _stamp_craters(ctab: dict, n: int, texel: float, ejecta_albedo: float):
     return layer, neg, ids, gain
 
 
-def build(params: dict, seed: int, index: int, frames: int, clearance: float) -> tuple[Terrain, dict, dict]:
+def build(params: dict, seed: int, index: int, frames: int) -> tuple[Terrain, dict, dict]:
     """Terrain (baked for its sun), the rover path, and the drawn parameters (for metadata)."""
     tp = params["terrain"]
+    clearance = labels.clearance(params)
     rng_p = rng_for(seed, index, "params")
     n, texel = int(tp["size"]), float(tp["texel_m"])
     extent = n * texel

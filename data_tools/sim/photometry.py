@@ -173,14 +173,15 @@ class Shading:
 
 def shade(geom: Geometry, terrain: Terrain, fx: float, cfg: dict) -> Shading:
     """Reflected sunlight + fill at every hit point (spec §3.1, §3.3)."""
-    n = geom.index.size
-    layers = np.empty((n, 4), np.float32)
     fine = geom.in_fine
     pts = geom.points
-    mx, my = terrain.fine.pixel(pts[fine, 0], pts[fine, 1])
-    layers[fine] = remap_points(terrain.fine.layers, mx, my)
     far = ~fine
-    if far.any():
+    if not far.any():  # every point on the fine tile (most frames): no masked copies
+        layers = remap_points(terrain.fine.layers, *terrain.fine.pixel(pts[:, 0], pts[:, 1]))
+    else:
+        layers = np.empty((geom.index.size, 4), np.float32)
+        mx, my = terrain.fine.pixel(pts[fine, 0], pts[fine, 1])
+        layers[fine] = remap_points(terrain.fine.layers, mx, my)
         if terrain.coarse is not None and terrain.coarse.layers is not None:
             cx, cy = terrain.coarse.pixel(pts[far, 0], pts[far, 1])
             layers[far] = remap_points(
@@ -225,7 +226,11 @@ def _apply_detail(terrain, geom, fine, fx, gx, gy, albedo) -> None:
     sel = np.flatnonzero(fine)[near]
     p = geom.points[sel]
     inv = 1.0 / terrain.detail_texel
-    det = remap_points(terrain.detail, p[:, 0] * inv, p[:, 1] * inv, border=cv2.BORDER_WRAP)
+    # Coordinates folded into the texture by whole periods first (fmod is exact, so the texels and weights are
+    # the same): cv2.remap takes a slow per-pixel path for every point outside the image, i.e. all of them.
+    size = terrain.detail.shape[0]
+    mx, my = np.fmod(p[:, 0] * inv, size), np.fmod(p[:, 1] * inv, size)
+    det = remap_points(terrain.detail, mx, my, border=cv2.BORDER_WRAP)
     wn = w[near]
     albedo[sel] *= 1.0 + wn * det[:, 0]
     gx[sel] += wn * det[:, 1]

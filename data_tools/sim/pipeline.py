@@ -28,7 +28,7 @@ class TerrainJob:
     family: str
     names: tuple[str, ...]  # one per frame, in capture order
     seed: int
-    params: dict  # the family's resolved parameters (camera size and clearance already applied)
+    params: dict  # the family's resolved parameters (command-line size and clearance already applied)
 
 
 @dataclass
@@ -59,26 +59,32 @@ def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
 
 
 class _Clock:
-    """Accumulates CPU seconds per stage when a dict is given (benchmarks), no-op otherwise."""
+    """Accumulates CPU seconds (and wall seconds, if a second dict is given) per stage; no-op without dicts."""
 
-    def __init__(self, into: dict | None) -> None:
-        self.into = into
-        self.t = time.process_time()
+    def __init__(self, cpu: dict | None, wall: dict | None = None) -> None:
+        self.cpu, self.wall = cpu, wall
+        self.t, self.w = time.process_time(), time.perf_counter()
 
     def __call__(self, stage: str) -> None:
-        if self.into is not None:
+        if self.cpu is not None:
             now = time.process_time()
-            self.into[stage] = self.into.get(stage, 0.0) + now - self.t
+            self.cpu[stage] = self.cpu.get(stage, 0.0) + now - self.t
             self.t = now
+        if self.wall is not None:
+            now = time.perf_counter()
+            self.wall[stage] = self.wall.get(stage, 0.0) + now - self.w
+            self.w = now
 
 
-def terrain_frames(job: TerrainJob, keep_depth: bool = False, timings: dict | None = None) -> Iterator[Frame]:
-    """Render every frame of one job (nothing written). `timings` collects CPU seconds per stage."""
+def terrain_frames(
+    job: TerrainJob, keep_depth: bool = False, timings: dict | None = None, wall: dict | None = None
+) -> Iterator[Frame]:
+    """Render every frame of one job (nothing written). `timings` / `wall` collect CPU / wall seconds per
+    stage; stage "terrain" is the per-terrain set-up (build, sun, trajectory, sensor pattern)."""
     cv2.setNumThreads(1)  # determinism and no oversubscription under a process pool
-    clock = _Clock(timings)
+    clock = _Clock(timings, wall)
     p = job.params
-    clearance = float(p["labels"]["clearance_m"])
-    terrain, path, info = landscape.build(p, job.seed, job.index, len(job.names), clearance)
+    terrain, path, info = landscape.build(p, job.seed, job.index, len(job.names))
     intr = intrinsics(p)
     sensor = p["sensor"]
     rng_s = landscape.rng_for(job.seed, job.index, "sensor")
@@ -125,13 +131,7 @@ def terrain_frames(job: TerrainJob, keep_depth: bool = False, timings: dict | No
                     (info["sun_azimuth_deg"] - float(np.degrees(pose.yaw))) % 360.0, 4
                 ),
             },
-            "labels": {
-                "clearance_m": clearance,
-                "positive": "rock surface, exposed height above the ring median >= clearance",
-                "negative": "inside the rim crest (r/R <= 1) of a crater with rim-to-floor depth >= clearance",
-                "priority": "positive > negative > background; sky and shadow are background",
-                "class_pixels": [int(c) for c in counts],
-            },
+            "labels": labels.rule_record(p, counts),
             "depth": {"unit": "mm", "type": "planar", "sky": 0, "clamp": 65535},
             "photometry": {"model": p["photometry"]["model"], "exposure_gain": round(gain, 6)},
             "terrain": info,
@@ -143,12 +143,13 @@ def terrain_frames(job: TerrainJob, keep_depth: bool = False, timings: dict | No
 
 
 def run_job(job: TerrainJob, out: str, tick: Callable[[int], None] | None = None) -> dict:
-    """Render and write one job's frames; returns per-frame class pixel counts and CPU seconds per stage."""
+    """Render and write one job's frames; returns per-frame class pixel counts, CPU and wall seconds per stage."""
     root = Path(out)
     t0 = time.perf_counter()
     counts = {}
     timings: dict[str, float] = {}
-    for frame in terrain_frames(job, timings=timings):
+    wall: dict[str, float] = {}
+    for frame in terrain_frames(job, timings=timings, wall=wall):
         writer.write_frame(root, frame.name, frame.rgb, frame.depth_mm, frame.label, frame.meta)
         counts[frame.name] = frame.meta["labels"]["class_pixels"]
         if tick is not None:
@@ -159,4 +160,5 @@ def run_job(job: TerrainJob, out: str, tick: Callable[[int], None] | None = None
         "counts": counts,
         "seconds": time.perf_counter() - t0,
         "cpu": timings,
+        "wall": wall,
     }

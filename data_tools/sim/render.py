@@ -111,7 +111,8 @@ def terrain_heights(terrain: Terrain, x: np.ndarray, y: np.ndarray, fine: bool =
 
 
 def _ray_coords(tile, cx: float, cy: float, dx: np.ndarray, dy: np.ndarray, r: np.ndarray):
-    """Texel coordinates of points c + r d for columns d (W, 1) and ranges r (1, S): two fused mult-adds."""
+    """Texel coordinates of points c + r d for columns d (W, 1) and ranges r (1, S), or for matching 1-D d and
+    r: two mult-adds."""
     inv = 1.0 / tile.texel
     ax = np.float32((cx - tile.origin[0]) * inv - 0.5)
     ay = np.float32((cy - tile.origin[1]) * inv - 0.5)
@@ -151,10 +152,10 @@ def _column_heights(terrain: Terrain, centre: np.ndarray, dx, dy, rr: np.ndarray
         return h
     ctile = terrain.coarse
     if out.any():
-        cmx, cmy = _ray_coords(ctile, cx, cy, dx, dy, rf)
-        h[:, :n_fine][out] = remap_points(
-            ctile.height, cmx[out], cmy[out], border=cv2.BORDER_CONSTANT, value=far
-        )
+        # Only where the ray has left the fine tile: the same two mult-adds, element by element.
+        col, k = np.nonzero(out)
+        cmx, cmy = _ray_coords(ctile, cx, cy, dx[col, 0], dy[col, 0], rf[0, k])
+        h[:, :n_fine][out] = remap_points(ctile.height, cmx, cmy, border=cv2.BORDER_CONSTANT, value=far)
     if ns > n_fine:
         cmx, cmy = _ray_coords(ctile, cx, cy, dx, dy, rr[None, n_fine:])
         h[:, n_fine:] = cv2.remap(
@@ -242,8 +243,8 @@ def _surface_at(terrain: Terrain, x: np.ndarray, y: np.ndarray) -> tuple[np.ndar
     fine = terrain.fine
     mx, my = fine.pixel(x, y)
     h = remap_points(fine.height, mx, my)
-    if fine.layers is not None:
-        g = remap_points(fine.layers, mx, my)
+    if fine.gradient is not None:
+        g = remap_points(fine.gradient, mx, my)
         gx, gy = np.ascontiguousarray(g[:, 0]), np.ascontiguousarray(g[:, 1])
     else:
         gx = np.zeros(x.shape, np.float32)
@@ -256,8 +257,8 @@ def _surface_at(terrain: Terrain, x: np.ndarray, y: np.ndarray) -> tuple[np.ndar
         if tile is not None:
             cx, cy = tile.pixel(x[out], y[out])
             h[out] = remap_points(tile.height, cx, cy, border=cv2.BORDER_CONSTANT, value=terrain.far_height)
-            if tile.layers is not None:
-                g = remap_points(tile.layers, cx, cy, border=cv2.BORDER_CONSTANT)
+            if tile.gradient is not None:
+                g = remap_points(tile.gradient, cx, cy, border=cv2.BORDER_CONSTANT)
                 gx[out], gy[out] = g[:, 0], g[:, 1]
     return h, gx, gy
 

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from data_tools.sim.craters import sample_power_law
+from data_tools.sim.labels import positive_rock
 
 POWER_LAWS = {  # N(>D) = c D^-b per m², D in m (synthterrain rock/functions.py, spec §2.4)
     "viper": (3e-4, 2.482),
@@ -182,9 +183,9 @@ def stamp(
         rock_id[i0:i1, j0:j1][mine] = id_offset + i + 1
         if albedo_gain is not None:
             albedo_gain[i0:i1, j0:j1][mine] = np.float32(table["albedo_factor"][i])
-        target = elig_top if exposed[i] >= clearance else other_top
+        target = elig_top if positive_rock(exposed[i], clearance) else other_top
         np.maximum(target[i0:i1, j0:j1], top, out=target[i0:i1, j0:j1])
-    return {"exposed_height": exposed, "positive": exposed >= clearance}
+    return {"exposed_height": exposed, "positive": positive_rock(exposed, clearance)}
 
 
 def stamp_small(

@@ -10,71 +10,55 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
-import queue
-import signal
-import sys
 import time
 from pathlib import Path
 
+from data_tools.sim import labels, scenes, writer
 from data_tools.sim import plan as planning
-from data_tools.sim import scenes, writer
-from data_tools.sim.pipeline import DATASET, TerrainJob, run_job
+from data_tools.sim.pipeline import DATASET, TerrainJob
+from data_tools.sim.pool import run_jobs
 from luseg.config import config_hash
 from luseg.errors import LusegError
 
-_TICKS = None  # worker-side progress queue (set by the pool initializer)
+SIZE_RANGE = (16, 8192)  # pixels per side
+# `luseg.data.size` is imported where it is used: importing `luseg.data` loads torch, and a spawned pool worker
+# re-imports the parent's main module (this one's importers), which must stay light.
 
 
-def parse_size(text: str) -> tuple[int, int]:
-    """'640x480' -> (640, 480)."""
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise LusegError(f"--size: expected WIDTHxHEIGHT like 640x480, got {text!r}") from None
-    if w < 16 or h < 16 or w > 8192 or h > 8192:
-        raise LusegError(f"--size: {w}x{h} is out of range (16..8192 per side)")
-    return w, h
+def image_size(size: tuple[int, int] | str | None) -> tuple[int, int] | None:
+    """(height, width) from a (height, width) pair or a HEIGHTxWIDTH string (`luseg.data.size`), range-checked."""
+    from luseg.data.size import parse_size
+
+    if size is None:
+        return None
+    h, w = parse_size(size) if isinstance(size, str) else (int(size[0]), int(size[1]))
+    lo, hi = SIZE_RANGE
+    if min(h, w) < lo or max(h, w) > hi:
+        raise LusegError(f"--size {h}x{w} (HEIGHTxWIDTH) is out of range ({lo}..{hi} per side)")
+    return h, w
 
 
 def resolve(
     presets: dict, families: list[str], size: tuple[int, int] | None, clearance: float | None
 ) -> dict[str, dict]:
-    """Per-family parameters with the command-line overrides applied."""
+    """Per-family parameters with the command-line overrides applied: size (height, width), clearance."""
     out = {}
     for fam in families:
         p = scenes.family_params(presets, fam)
         if size is not None:
-            p["camera"]["width"], p["camera"]["height"] = size
+            p["camera"]["height"], p["camera"]["width"] = size
         if clearance is not None:
             p["labels"]["clearance_m"] = float(clearance)
         out[fam] = p
     return out
 
 
-def _init_worker(ticks) -> None:
-    global _TICKS
-    _TICKS = ticks
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    # Ctrl-C is handled by the parent alone (it terminates the pool and removes temporary files).
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _tick(n: int) -> None:
-    _TICKS.put(n)
-
-
-def _run_in_worker(item: tuple[TerrainJob, str]) -> dict:
-    job, out = item
-    return run_job(job, out, tick=_tick)
-
-
 def simulate(
     out: str | Path,
     frames: int = 5143,
     scene_list: str | None = None,
-    size: tuple[int, int] | None = None,
+    size: tuple[int, int] | str | None = None,
     seed: int = 0,
     workers: int | None = None,
     split: str = "terrain",
@@ -85,7 +69,12 @@ def simulate(
     progress: bool = True,
     on_tick=None,
 ) -> dict:
-    """Generate the dataset; returns a summary (frames, splits, seconds, class pixel fractions)."""
+    """Generate the dataset; returns a summary (frames, splits, seconds, class pixel fractions).
+
+    size: (height, width) or a HEIGHTxWIDTH string like `--size` (default: the presets' 480x640).
+    clearance: the label clearance (m), written into every family's parameters (default: the presets').
+    """
+    size = image_size(size)
     if frames < 1:
         raise LusegError(f"--frames must be >= 1, got {frames}")
     if clearance is not None and not clearance > 0:
@@ -111,7 +100,7 @@ def simulate(
     jobs = [TerrainJob(p.index, p.family, p.names, int(seed), params[p.family]) for p in plans]
     t0 = time.perf_counter()
     try:
-        results = _run_jobs(jobs, str(root), workers, progress, on_tick)
+        results = run_jobs(jobs, str(root), workers, progress, on_tick)
     except BaseException:
         writer.remove_temporaries(root, planned)
         raise
@@ -122,7 +111,7 @@ def simulate(
         "dataset": DATASET,
         "frames": frames,
         "scenes": families,
-        "size": list(size) if size else None,
+        "size": [size[1], size[0]] if size else None,  # [W, H]: the record the report reads as W×H
         "seed": int(seed),
         "split": split,
         "clearance_m": _effective_clearance(params),  # what the labels used: --clearance-m or the presets'
@@ -136,62 +125,30 @@ def simulate(
     writer.atomic_write(
         root / "simulate.json", (json.dumps(record, indent=1, sort_keys=True) + "\n").encode()
     )
-    stages: dict[str, float] = {}
-    for r in results:
-        for k, v in r.get("cpu", {}).items():
-            stages[k] = stages.get(k, 0.0) + v
     return {
         **summary,
         "seconds": seconds,
         "terrains": len(plans),
         "frames": frames,
         "workers": workers,
-        "cpu_stages": stages,
+        "cpu_stages": _stage_sums(results, "cpu"),
+        "wall_stages": _stage_sums(results, "wall"),
     }
+
+
+def _stage_sums(results: list[dict], key: str) -> dict[str, float]:
+    """Seconds per stage summed over the jobs (`run_job`'s "cpu" or "wall" entries)."""
+    stages: dict[str, float] = {}
+    for r in results:
+        for k, v in r.get(key, {}).items():
+            stages[k] = stages.get(k, 0.0) + v
+    return stages
 
 
 def _effective_clearance(params: dict[str, dict]) -> float | dict[str, float]:
     """The obstacle clearance the labels were made with: one value, or one per family if they differ."""
-    values = {fam: float(p["labels"]["clearance_m"]) for fam, p in params.items()}
+    values = {fam: labels.clearance(p) for fam, p in params.items()}
     return next(iter(values.values())) if len(set(values.values())) == 1 else values
-
-
-def _run_jobs(jobs: list[TerrainJob], out: str, workers: int, progress: bool, on_tick) -> list[dict]:
-    from tqdm import tqdm
-
-    total = sum(len(j.names) for j in jobs)
-    bar = tqdm(
-        total=total, unit="frame", desc="simulate", file=sys.stderr, disable=not progress, smoothing=0.1
-    )
-
-    def tick(n: int) -> None:
-        bar.update(n)
-        if on_tick is not None:
-            on_tick(n)
-
-    try:
-        if workers == 1 or len(jobs) == 1:
-            return [run_job(j, out, tick=tick) for j in jobs]
-        ctx = mp.get_context("spawn")  # no inherited threads or state: workers start clean and identical
-        ticks = ctx.Queue()
-        # Longest jobs first keeps both workers busy to the end.
-        order = sorted(jobs, key=lambda j: -len(j.names))
-        with ctx.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=(ticks,)) as pool:
-            pending = pool.map_async(_run_in_worker, [(j, out) for j in order], chunksize=1)
-            while not pending.ready():
-                try:
-                    tick(ticks.get(timeout=0.2))
-                except queue.Empty:
-                    pass
-            results = pending.get()
-            while True:
-                try:
-                    tick(ticks.get_nowait())
-                except queue.Empty:
-                    break
-        return sorted(results, key=lambda r: r["index"])
-    finally:
-        bar.close()
 
 
 def _summary(results: list[dict], plans, splits: dict[str, list[str]], families: list[str]) -> dict:
@@ -215,12 +172,11 @@ def _summary(results: list[dict], plans, splits: dict[str, list[str]], families:
 
 
 def _handler(args: argparse.Namespace) -> int:
-    size = parse_size(args.size) if args.size else None
     summary = simulate(
         args.out,
         frames=args.frames,
         scene_list=args.scenes,
-        size=size,
+        size=args.size,
         seed=args.seed,
         workers=args.workers,
         split=args.split,
@@ -244,13 +200,16 @@ def _handler(args: argparse.Namespace) -> int:
 
 
 def register(commands) -> None:
+    from luseg.data.size import SIZE_HELP
+
     p = commands.add(
         "simulate", _handler, "generate a LunarSeg-sim RGB-D dataset (procedural lunar simulator)"
     )
     p.add_argument("--out", required=True, help="output folder (LunarSeg layout)")
     p.add_argument("--frames", type=int, default=5143, help="number of frames (default: the paper's 5143)")
     p.add_argument("--scenes", default=None, help="scene families, comma-separated (default HF,HR,LF,LR)")
-    p.add_argument("--size", default=None, help="image size WxH (default 640x480, 90 deg horizontal FOV)")
+    p.add_argument("--size", default=None,
+                   help=f"image size, {SIZE_HELP} (default 480x640, 90 deg horizontal FOV)")  # fmt: skip
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
     p.add_argument("--split", choices=("terrain", "random"), default="terrain",

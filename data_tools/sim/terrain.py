@@ -28,6 +28,7 @@ class Tile:
     origin: tuple[float, float] = (0.0, 0.0)
     albedo: np.ndarray | None = None  # float32 (N, N)
     layers: np.ndarray | None = None  # float32 (N, N, 4): dh/dx, dh/dy, albedo, lit fraction (after bake)
+    gradient: np.ndarray | None = None  # float32 (N, N, 2): dh/dx, dh/dy (after bake; half the lookup work)
 
     @property
     def size(self) -> int:
@@ -55,6 +56,7 @@ class Tile:
         lit = shadows.lit_fraction(self.height, self.texel, sun_azimuth, sun_elevation, penumbra=penumbra)
         albedo = self.albedo if self.albedo is not None else np.full_like(self.height, 0.12)
         self.layers = cv2.merge([gx, gy, albedo.astype(np.float32), lit])  # interleaves faster than np.stack
+        self.gradient = cv2.merge([gx, gy])
 
 
 @dataclass

@@ -13,12 +13,13 @@ dataset: lunarseg_sim
 seeds:                      # cpu: one seed keeps the default job in budget, except for the λ = 0 row,
   smoke: [0]                # which runs on the main table's three seeds so that "does CDFM help?" is a
   cpu: [0]                  # paired comparison with an error bar (same seeds, same Stage I teachers)
+  gpu: [0]
   paper: [0]
 
 runs:
   - {label: Depth only, model: luseg_depth}
-  - {label: RGB only, model: luseg_rgb, seeds: {cpu: [0, 1, 2]}}   # = the Stage I teachers: free
+  - {label: RGB only, model: luseg_rgb, seeds: {cpu: [0, 1, 2], gpu: [0, 1, 2]}}   # = the Stage I teachers: free
   - {label: "RGB+depth, no CDFM (λ = 0)", model: luseg, set: {model.contrastive_weight: 0.0},
-     seeds: {cpu: [0, 1, 2]}}
-  - {label: RGB+depth+CDFM (LuSeg), model: luseg, seeds: {cpu: [0, 1, 2]}}
+     seeds: {cpu: [0, 1, 2], gpu: [0, 1, 2]}}
+  - {label: RGB+depth+CDFM (LuSeg), model: luseg, seeds: {cpu: [0, 1, 2], gpu: [0, 1, 2]}}
   - {label: "RGB+depth+CDFM, contrast source rgb (reference code)", model: luseg, set: {model.contrast_source: rgb}}

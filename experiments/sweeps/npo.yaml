@@ -9,6 +9,7 @@ dataset: npo
 seeds:
   smoke: [0]
   cpu: [0, 1, 2]
+  gpu: [0, 1, 2]
   paper: [0]
 
 runs:

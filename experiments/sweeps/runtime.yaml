@@ -15,4 +15,5 @@ models: [potcrackseg, clft, inconseg, luseg, luseg_rgb, luseg_depth]
 bench:
   smoke: {size: [64, 96], batch: 1, runs: 3, precision: [fp32]}
   cpu: {size: [96, 128], batch: 1, runs: 30, precision: [fp32, fast]}
+  gpu: {size: [240, 320], batch: 1, runs: 100, precision: [fp32, fast]}
   paper: {size: [480, 640], batch: 1, runs: 50, precision: [fp32, fast]}

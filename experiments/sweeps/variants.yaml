@@ -7,6 +7,7 @@ dataset: lunarseg_sim
 seeds:
   smoke: [0]
   cpu: [0]
+  gpu: [0]
   paper: [0]
 
 runs:

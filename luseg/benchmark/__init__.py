@@ -1,0 +1,1 @@
+"""Measuring models: inference latency (`luseg bench`), training throughput, parameters, fast-path parity."""

@@ -9,7 +9,6 @@ speed does not depend on them. Rows carry the hardware like `luseg bench` rows.
 from __future__ import annotations
 
 import argparse
-import datetime
 import statistics
 import tempfile
 import time
@@ -18,18 +17,22 @@ from typing import Any
 
 import torch
 
-from luseg.benchmark.bench import PeakMemory, hardware, parse_size, random_batch
+from luseg.benchmark.bench import STRIDE, torch_threads
+from luseg.benchmark.measure import PeakMemory, measured_on, timestamp
+from luseg.benchmark.synthetic import random_batch
 from luseg.config import parse_overrides, resolve
-from luseg.evaluation.evaluate import autocast
+from luseg.data.size import SIZE_HELP, parse_size
+from luseg.inference.precision import autocast, channels_last_batch, lookup, names
 from luseg.models.registry import build_model
 from luseg.runs import write_json
 from luseg.training.optim import build_optimizer
 
-PRECISIONS = ("fp32", "bf16")
+CPU = torch.device("cpu")
+PRECISIONS = names("train", device=CPU)  # the training precisions a CPU runs
 
 
 def train_batch(size: tuple[int, int], batch: int, seed: int) -> dict[str, Any]:
-    out = random_batch(size, batch, torch.device("cpu"), seed=seed)
+    out = random_batch(size, batch, CPU, seed=seed)
     out["label"] = torch.randint(0, 3, (batch, *size), generator=torch.Generator().manual_seed(seed))
     return out
 
@@ -49,18 +52,14 @@ def build_for_training(cfg: dict[str, Any], tmp: Path) -> torch.nn.Module:
 def time_steps(
     model, optimizer, batch, precision: str, steps: int, warmup: int, channels_last: bool
 ) -> list[float]:
-    device = torch.device("cpu")
     if channels_last:
         model.to(memory_format=torch.channels_last)
-        batch = {
-            k: v.contiguous(memory_format=torch.channels_last) if v.dim() == 4 else v
-            for k, v in batch.items()
-        }
+        batch = channels_last_batch(batch)
     model.train()
     times = []
     for i in range(warmup + steps):
         start = time.perf_counter()
-        with autocast(device, precision):
+        with autocast(CPU, precision):
             losses = model.loss(model(batch), batch)
         optimizer.zero_grad(set_to_none=True)
         losses["total"].backward()
@@ -72,17 +71,21 @@ def time_steps(
 
 def bench_train(args: argparse.Namespace) -> list[dict[str, Any]]:
     rows = []
+    precisions = [
+        lookup(p.strip(), "train", device=CPU, key="--precision").name for p in args.precision.split(",")
+    ]
+    size_flag = parse_size(args.size, multiple=STRIDE) if args.size else None
     for name in args.model.split(","):
         cfg = resolve(name, args.profile, args.recipe, parse_overrides(args.overrides))
-        size = parse_size(args.size) if args.size else tuple(cfg["data"]["size"])
+        size = size_flag or tuple(cfg["data"]["size"])
         batch_size = args.batch or int(cfg["train"]["batch_size"])
-        for precision in args.precision.split(","):
+        for precision in precisions:
             torch.manual_seed(0)
             with tempfile.TemporaryDirectory() as tmp:
                 model = build_for_training(cfg, Path(tmp))
             optimizer = build_optimizer(model, cfg["train"]["optimizer"])
             batch = train_batch(size, batch_size, seed=1)
-            with PeakMemory(torch.device("cpu")) as mem:
+            with PeakMemory(CPU) as mem:
                 times = time_steps(
                     model, optimizer, batch, precision, args.steps, args.warmup, args.channels_last
                 )
@@ -93,8 +96,7 @@ def bench_train(args: argparse.Namespace) -> list[dict[str, Any]]:
                 "precision": precision, "channels_last": args.channels_last, "steps": args.steps,
                 "median_step_s": median, "train_images_per_s": batch_size / median,
                 "step_seconds": times, "peak_mem_mb": mem.peak_mb, "peak_mem_kind": mem.kind,
-                "hardware": hardware(torch.device("cpu")),
-                "date": datetime.datetime.now().astimezone().isoformat(timespec="seconds"),
+                "hardware": measured_on(CPU), "date": timestamp(),
             }  # fmt: skip
             rows.append(row)
             print(
@@ -106,9 +108,8 @@ def bench_train(args: argparse.Namespace) -> list[dict[str, Any]]:
 
 
 def _cmd(args: argparse.Namespace) -> int:
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    rows = bench_train(args)
+    with torch_threads(args.threads):
+        rows = bench_train(args)
     if args.json:
         write_json(args.json, rows)
         print(f"wrote {args.json}")
@@ -122,7 +123,9 @@ def register(commands: Any) -> None:
     p.add_argument("--model", default="luseg", help="model config names, comma-separated")
     p.add_argument("--profile", default="paper")
     p.add_argument("--recipe", default=None, help="recipe (default: the profile's, else reference)")
-    p.add_argument("--size", default=None, help="HxW (default: the profile's data.size)")
+    p.add_argument(
+        "--size", default=None, help=f"{SIZE_HELP}; multiples of {STRIDE} (default: the profile's data.size)"
+    )
     p.add_argument("--batch", type=int, default=None, help="batch size (default: the recipe's)")
     p.add_argument("--precision", default="fp32,bf16", help=f"comma-separated from {', '.join(PRECISIONS)}")
     p.add_argument("--channels-last", action="store_true")

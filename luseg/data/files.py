@@ -46,18 +46,18 @@ class PngHeader:
         return _COLOUR_TYPES.get(self.colour_type, f"colour type {self.colour_type}")
 
 
-def read_bytes(path: Path) -> bytes:
-    """The whole file, or DatasetError for a missing / unreadable / empty one."""
+def read_bytes(path: Path, what: str = "file", allow_empty: bool = False) -> bytes:
+    """The whole file, or DatasetError for a missing / unreadable / (unless allowed) empty one."""
     try:
         data = Path(path).read_bytes()
     except FileNotFoundError:
-        raise DatasetError(f"{path}: missing file") from None
+        raise DatasetError(f"{path}: missing {what}") from None
     except IsADirectoryError:
         raise DatasetError(f"{path}: is a directory, expected a file") from None
     except OSError as err:
         raise DatasetError(f"{path}: unreadable ({err.strerror or err})") from None
-    if not data:
-        raise DatasetError(f"{path}: empty file")
+    if not data and not allow_empty:
+        raise DatasetError(f"{path}: empty {what}")
     return data
 
 
@@ -223,13 +223,9 @@ def read_names(path: Path, root: Path) -> list[str]:
     sample twice).
     """
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise DatasetError(f"{path}: missing split file") from None
+        text = read_bytes(path, "split file", allow_empty=True).decode("utf-8")
     except UnicodeDecodeError:
         raise DatasetError(f"{path}: not UTF-8 text") from None
-    except OSError as err:
-        raise DatasetError(f"{path}: unreadable ({err.strerror or err})") from None
     names: list[str] = []
     first_line: dict[str, int] = {}
     for lineno, line in enumerate(text.splitlines(), start=1):

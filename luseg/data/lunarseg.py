@@ -18,17 +18,19 @@ from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from luseg.data.base import RGBDDataset
-from luseg.data.files import check_entry, read_names
+from luseg.data.files import check_entry, read_names, split_path
 from luseg.data.sample import SampleFiles
 from luseg.errors import DatasetError
 
 SCENES = ("HF", "HR", "LF", "LR")
 SCENES_CSV = "scenes.csv"
+SPLITS = ("train", "validation", "test")  # the layout's split files, in this order
 
 
 class LunarSeg(RGBDDataset):
@@ -51,6 +53,15 @@ class LunarSeg(RGBDDataset):
         if self.depth_scale_override is not None:
             return self.depth_scale_override
         return 0.001 if np.dtype(dtype) == np.uint16 else None
+
+
+def splits_of(root: str | Path, splits: Sequence[str] = SPLITS) -> dict[str, LunarSeg]:
+    """A reader (stored size, no augmentation) for each of `splits` whose split file exists in `root`, in
+    that order: how tools that look at a whole dataset (statistics, contact sheets) read it."""
+    present = {s: LunarSeg(root, s) for s in splits if split_path(Path(root), s).is_file()}
+    if not present:
+        raise DatasetError(f"{root}: no split file ({', '.join(f'{s}.txt' for s in splits)}) found")
+    return present
 
 
 def scene_tags(root: Path, split: str, names: list[str]) -> list[str]:

@@ -1,0 +1,1 @@
+"""Evaluation of trained runs: confusion counts per split and scene, eval files, single-frame prediction."""

@@ -1,10 +1,11 @@
-"""Evaluation: confusion counts of a split, and `luseg evaluate RUN` (DESIGN §3.2, §3.6; luseg.md §5, §11.4-5).
+"""Evaluation: confusion counts of a split, and the eval files of a run (DESIGN §3.2, §3.6; luseg.md §5, §11.4-5).
 
 Every sample of the split is counted exactly once: batches are formed in order without drop_last
 (unlike the reference test loader, luseg.md §5.1), and under DDP each rank takes `indices[rank::world]`
 and the counts are summed across ranks (`luseg.distributed.reduce_counts`). The counts file
 `eval/<split>_counts.npz` (total, per scene, per image, written by `luseg.metrics.SplitCounts`) is the
-source of truth; `eval/<split>.json` holds the metrics computed from it.
+source of truth; `eval/<split>.json` holds the metrics computed from it. `evaluate_run` is what
+`luseg evaluate RUN` runs (luseg.evaluation.cli).
 
 `prepare_for_inference(model, precision)` is the one place that decides how a model runs at test
 time (eager fp32, bf16 autocast, fp16 autocast on CUDA); a faster compiled path plugs in there.
@@ -12,14 +13,11 @@ time (eager fp32, bf16 autocast, fp16 autocast on CUDA); a faster compiled path 
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 from torch.utils.data import Dataset, Subset
@@ -30,25 +28,13 @@ from luseg.config_schema import INT1, check_value
 from luseg.data import build_dataset, make_loader
 from luseg.distributed import Dist, eval_indices, own_run, reduce_counts
 from luseg.errors import LusegError
+from luseg.inference.precision import autocast, lookup, names
 from luseg.metrics import SplitCounts, absent_classes
 from luseg.models.registry import build_model
 from luseg.runs import Run, load_checkpoint, model_label, run_id, write_json
 
-PRECISIONS = ("fp32", "bf16", "fp16", "fast", "fast_compile")
+PRECISIONS = names("evaluate")  # the --precision choices (luseg.inference.precision)
 SCHEMA = "luseg.eval/1"
-
-
-def autocast(device: torch.device, precision: str) -> contextlib.AbstractContextManager:
-    """The autocast context of a precision name (fp32 = none). `amp` is the training name of fp16."""
-    if precision == "fp32":
-        return contextlib.nullcontext()
-    if precision == "bf16":
-        return torch.autocast(device.type, dtype=torch.bfloat16)
-    if precision in ("fp16", "amp"):
-        if device.type != "cuda":
-            raise LusegError(f"precision {precision!r} needs a CUDA device; use bf16 on CPU")
-        return torch.autocast("cuda", dtype=torch.float16)
-    raise LusegError(f"precision {precision!r}: expected one of fp32, bf16, fp16 (amp)")
 
 
 def to_device(batch: Mapping[str, Any], device: torch.device, channels_last: bool = False) -> dict[str, Any]:
@@ -71,12 +57,12 @@ def prepare_for_inference(
     inference path of `luseg.inference.fast` (BN folded, bf16 weights where the CPU has native bf16, the faster
     memory format; `fast_compile` adds torch.compile).
     """
-    if precision not in (*PRECISIONS, "amp"):
-        raise LusegError(f"precision {precision!r}: expected one of {', '.join(PRECISIONS)}")
-    if precision.startswith("fast"):
+    # a training precision (amp) evaluates as its inference twin; fp16 on a CPU is refused here
+    form = lookup(precision, "evaluate", "train", device=next(model.parameters()).device)
+    if form.fast is not None:
         from luseg.inference.fast import fast_inference
 
-        return torch.no_grad()(fast_inference(model, compile=precision == "fast_compile"))
+        return torch.no_grad()(fast_inference(model, dtype=form.fast, compile=form.compile))
     model.eval()
     if channels_last:
         model.to(memory_format=torch.channels_last)
@@ -237,74 +223,3 @@ def _evaluate(run: Run, split, checkpoint, precision, data_root, dist: Dist, bat
     if dist.main:
         return write_eval(run, name, counts, meta)
     return summarise(counts, {"split": name, **meta})
-
-
-def _percent(value: float | None) -> str:
-    return "  n/a" if value is None or not np.isfinite(value) else f"{100 * value:5.2f}"
-
-
-def format_record(record: Mapping[str, Any]) -> str:
-    """A few readable lines: split totals, then one line per scene."""
-    m = record["metrics"]
-    lines = [
-        f"{record['split']}: {record['n_images']} images, checkpoint {record['checkpoint']} "
-        f"(epoch {record['checkpoint_epoch']}, selected on {record['selected_on']})",
-        f"  mIoU {_percent(m['mIoU'])}  mAcc {_percent(m['mAcc'])}  mF1 {_percent(m['mF1'])}  "
-        f"IoU negative {_percent(m['iou_negative'])}  positive {_percent(m['iou_positive'])}",
-    ]
-    for scene, entry in record["scenes"].items():
-        if scene:
-            s = entry["metrics"]
-            lines.append(f"  {scene}: {entry['n_images']} images, mIoU {_percent(s['mIoU'])}")
-    return "\n".join(lines)
-
-
-def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from luseg import distributed
-
-    dist = distributed.setup(args.device)
-    try:
-        record = evaluate_run(
-            args.run,
-            args.split,
-            args.checkpoint,
-            args.precision,
-            data_root=args.data,
-            dist=dist,
-            batch_size=args.batch_size,
-        )
-    finally:
-        distributed.teardown(dist)
-    if dist.main:
-        print(format_record(record))
-        print(f"wrote {Run(args.run).eval_json(record['split'])}")
-    return 0
-
-
-def register(commands) -> None:
-    _add_arguments(
-        commands.add(
-            "evaluate", _cmd_evaluate, "evaluate a run's checkpoint on a split (writes eval/<split>.json)"
-        )
-    )
-
-
-def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("run", type=Path, help="run folder (holds config.yaml and checkpoints/)")
-    p.add_argument("--split", default="test", help="split file stem (default: test)")
-    p.add_argument("--checkpoint", choices=("best", "last"), default="best")
-    p.add_argument("--precision", choices=PRECISIONS, default="fp32")
-    p.add_argument("--data", default=None, help="dataset root, if it moved since training")
-    p.add_argument("--batch-size", type=int, default=None, help="default: the run's eval.batch_size")
-    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 (default: a GPU if there is one)")
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """`python -m luseg.evaluation.evaluate RUN …` (for torchrun) = `luseg evaluate …`."""
-    from luseg.cli import module_main
-
-    return module_main("evaluate", argv)
-
-
-if __name__ == "__main__":
-    sys.exit(main())

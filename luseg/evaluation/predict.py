@@ -1,4 +1,4 @@
-"""`luseg predict`: one RGB-D frame through a trained run, saved as a colour overlay (DESIGN §3.9).
+"""Prediction on one RGB-D frame through a trained run, as a colour overlay (`luseg predict`, DESIGN §3.9).
 
 The frame is prepared exactly as the run's dataset prepares its samples (luseg.data: the same PNG
 validation, resize to the run's `data.size`, depth normalisation of the run's `depth_mode`), the
@@ -13,9 +13,9 @@ run at 480x640 on 640x480 PNGs), else bilinearly resized (align_corners False) f
 
 from __future__ import annotations
 
-import argparse
 import io
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -24,14 +24,13 @@ import torch.nn.functional as F
 
 from luseg import CLASS_COLORS
 from luseg.atomic import atomic_write
-from luseg.config_schema import check_device
 from luseg.data import DATASETS, normalise
 from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
 from luseg.data.files import check_same_size, read_depth, read_rgb
 from luseg.data.sample import make_item
 from luseg.data.transforms import resize_nearest, resize_rgb
 from luseg.errors import LusegError
-from luseg.evaluation.evaluate import PRECISIONS, load_run_model, prepare_for_inference
+from luseg.evaluation.evaluate import load_run_model, prepare_for_inference
 from luseg.runs import Run
 
 
@@ -98,15 +97,11 @@ def logits_at(logits: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
 
 
 def predict_frame(
-    run_dir: str | Path,
-    rgb_path: str | Path,
-    depth_path: str | Path,
-    checkpoint: str = "best",
-    precision: str = "fp32",
-    device: str = "cpu",
+    run_dir: str | Path, rgb_path: str | Path, depth_path: str | Path, **options: Any
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(class ids [H,W] uint8 at the input image size, the overlay image [H,W,3] uint8 RGB)."""
-    logits, view = run_frame(run_dir, rgb_path, depth_path, checkpoint, precision, device)
+    """(class ids [H,W] uint8 at the input image size, the overlay image [H,W,3] uint8 RGB).
+    `options` are `run_frame`'s (checkpoint, precision, device)."""
+    logits, view = run_frame(run_dir, rgb_path, depth_path, **options)
     pred = class_ids(logits, view.shape[:2])
     return pred, overlay(view, pred)
 
@@ -128,44 +123,3 @@ def write_npy(path: Path, array: np.ndarray) -> None:
     buffer = io.BytesIO()
     np.save(buffer, array, allow_pickle=False)
     atomic_write(path, buffer.getvalue())
-
-
-def _cmd_predict(args: argparse.Namespace) -> int:
-    if args.out is None and args.labels is None and args.logits is None:
-        raise LusegError("predict: nothing to write (give --out, --labels and/or --logits)")
-    if args.logits is not None and args.logits.suffix.lower() != ".npy":
-        raise LusegError(f"{args.logits}: logits must be written to a .npy file")  # before the forward
-    check_device(args.device)
-    logits, view = run_frame(args.run, args.rgb, args.depth, args.checkpoint, args.precision, args.device)
-    pred = class_ids(logits, view.shape[:2])
-    if args.out is not None:
-        write_png(args.out, overlay(view, pred))
-    if args.labels is not None:
-        write_png(args.labels, pred)
-    if args.logits is not None:
-        write_npy(args.logits, logits_at(logits, view.shape[:2]))
-    counts = np.bincount(pred.ravel(), minlength=len(CLASS_COLORS))
-    share = ", ".join(f"{n / pred.size:.1%}" for n in counts)
-    first = next(p for p in (args.out, args.labels, args.logits) if p is not None)
-    print(f"wrote {first} ({pred.shape[1]}x{pred.shape[0]}; background, negative, positive: {share})")
-    if args.logits is not None and first != args.logits:
-        print(f"wrote {args.logits} (float32 logits {logits.shape[1]}x{pred.shape[0]}x{pred.shape[1]})")
-    return 0
-
-
-def register(commands) -> None:
-    p = commands.add(
-        "predict", _cmd_predict, "segment one RGB-D frame with a trained run (colour overlay PNG)"
-    )
-    p.add_argument("--run", required=True, type=Path, help="run folder")
-    p.add_argument("--rgb", required=True, type=Path, help="RGB PNG")
-    p.add_argument("--depth", required=True, type=Path, help="depth PNG (single channel, 8 or 16 bit)")
-    p.add_argument("--out", type=Path, default=None, help="overlay PNG to write")
-    p.add_argument("--labels", type=Path, default=None, help="also write the class ids as a grayscale PNG")
-    p.add_argument(
-        "--logits", type=Path, default=None,
-        help="also write float32 logits [C,H,W] before softmax at the input size (.npy; bilinear if resized)",
-    )  # fmt: skip
-    p.add_argument("--checkpoint", choices=("best", "last"), default="best")
-    p.add_argument("--precision", choices=PRECISIONS, default="fp32")
-    p.add_argument("--device", default="cpu")

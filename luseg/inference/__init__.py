@@ -1,0 +1,1 @@
+"""Inference forms of a trained model: the one precision list, BatchNorm folding, the fast path."""

@@ -6,18 +6,8 @@ like the original in eval mode, built in these steps (each recorded in `FastMode
 1. **Inference network only.** A copy in eval mode. Modules held outside the module tree (the LuSeg
    Stage II teacher, DESIGN §3.5) are dropped from the copy; auxiliary outputs are discarded, so only
    what produces `logits` is returned (and, compiled, only that is computed).
-2. **BatchNorm folding.** Every BatchNorm whose input is the output of a Conv2d, ConvTranspose2d
-   (groups 1) or Linear (2-D, then BatchNorm1d) that nothing else reads is folded into that layer and
-   replaced by an identity. The pairs come from running the model once on a small crop of the example
-   batch and watching every torch call (`find_fold_pairs`), because `torch.fx.symbolic_trace` fails on
-   these models (their forwards branch on input shapes). A pair qualifies only when both modules ran
-   exactly once and the layer's output had exactly one reader, the BatchNorm. Folding is done in
-   float64 and checked there against the unfolded network on the same crop (relative error ≤
-   `FOLD_RTOL`), else it is undone and the report says so; the weights are then rounded to fp32 once.
-2b. **Inference forms.** A module may offer `inference_form()`: an equivalent module that computes the
-   same eval-mode function more cheaply (e.g. PotCrackSeg's decoder, `baselines.potcrackseg.
-   FusedDecoderHead`, which moves its 1×1 convs from the concatenated 1/4-scale maps to the stages' own
-   grids). It is swapped in after the folds and checked with them, in float64, the same way.
+2. **BatchNorm folding and inference forms** (`luseg.inference.fold`), found on a crop of the example
+   batch and checked in float64 against the unrewritten network.
 3. **Memory format**: channels_last (NHWC) for weights and 4-D inputs, or NCHW. Convolution networks
    gain from NHWC, but some ops (e.g. bilinear upsampling on CPU) are slower in it, so by default
    (`channels_last="auto"`) both are timed on the example batch and the faster is kept.
@@ -26,220 +16,24 @@ like the original in eval mode, built in these steps (each recorded in `FastMode
    returned in fp32. Casting the weights once is what makes this fast on CPU: under `torch.autocast`
    every forward re-casts every weight, and on this project's 2-core AMX CPU bf16 autocast measured
    no faster than fp32 eager at 480x640 (spec luseg.md §6 measures fp32; bf16 is this project's).
-5. Optionally `torch.compile` (inductor, with weight freezing on CPU) and, on CUDA, CUDA-graph replay.
-
-`parity(reference, fast, batches)` measures what the issue's parity targets need: the fraction of
-pixels with the same argmax class and the mIoU of each against the labels (luseg.metrics).
-`inference_graph(model, batch)` lists the executed modules and torch calls of an eval forward, so two
-models can be shown to run the same graph (e.g. Stage II with and without CDFM, spec luseg.md §2.1).
+5. Optionally `torch.compile` (inductor, with weight freezing on CPU) and, on CUDA, CUDA-graph replay
+   (`CudaGraphModel`).
 """
 
 from __future__ import annotations
 
 import copy
-import hashlib
 import time
-import warnings
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 from torch import Tensor, nn
-from torch.overrides import TorchFunctionMode
-from torch.utils._pytree import tree_flatten
 
-from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
 from luseg.hardware import native_bf16
-from luseg.metrics import ConfusionMatrix
-
-FOLD_RTOL = 1e-8  # folded vs unfolded float64 logits: max |Δ| / max |logits| on the probe crop
-PROBE_SIZE = 64  # side of the crop used to find fold pairs (structure does not depend on the size)
-_LAYERS = (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)
-_NORMS = (nn.BatchNorm1d, nn.BatchNorm2d)
-# Tensor reads that look only at metadata, never at values: not "uses" of a layer's output.
-_METADATA = frozenset(
-    "__get__ dim size numel stride is_contiguous __len__ is_floating_point is_complex element_size "
-    "data_ptr storage_offset nelement ndimension get_device has_names".split()
-)
-
-
-# --- tracing one eval forward ----------------------------------------------------------------------------
-
-
-@dataclass
-class _Trace:
-    """What one forward did: the ordered calls, and for the fold analysis who produced and read what."""
-
-    calls: list[str] = field(default_factory=list)  # "<module path>:<torch function>[shapes]"
-    readers: dict[int, int] = field(default_factory=dict)  # id(tensor) -> number of value reads
-    produced: dict[str, list[Tensor]] = field(default_factory=dict)  # layer path -> its outputs
-    consumed: dict[str, list[Tensor]] = field(default_factory=dict)  # norm path -> its inputs (kept alive)
-    runs: dict[str, int] = field(default_factory=dict)  # module path -> calls
-
-
-def _tensors(tree: Any) -> list[Tensor]:
-    return [t for t in tree_flatten(tree)[0] if isinstance(t, Tensor)]
-
-
-class _Recorder(TorchFunctionMode):
-    """Counts value reads of every tensor (by identity) and logs each top-level torch call."""
-
-    def __init__(self, trace: _Trace, where: list[str]) -> None:
-        super().__init__()
-        self.trace, self.where = trace, where
-
-    def __torch_function__(self, func, types, args=(), kwargs=None):
-        kwargs = kwargs or {}
-        name = getattr(func, "__name__", str(func))
-        inputs = _tensors((args, kwargs))
-        if name not in _METADATA:
-            for t in inputs:
-                self.trace.readers[id(t)] = self.trace.readers.get(id(t), 0) + 1
-            shapes = ",".join("x".join(map(str, t.shape)) for t in inputs)
-            self.trace.calls.append(f"{self.where[-1]}:{name}[{shapes}]")
-        out = func(*args, **kwargs)
-        seen = {id(t) for t in inputs}
-        for t in _tensors(out):
-            if id(t) not in seen:  # a new tensor (not an in-place result): start its count afresh
-                self.trace.readers[id(t)] = 0
-        return out
-
-
-def _trace(model: nn.Module, batch: Mapping[str, Any]) -> _Trace:
-    trace, where = _Trace(), [""]
-    handles = []
-
-    def pre(path: str, module: nn.Module):
-        def hook(mod, args):
-            where.append(path)
-            trace.runs[path] = trace.runs.get(path, 0) + 1
-            if isinstance(mod, _NORMS) and args and isinstance(args[0], Tensor):
-                trace.consumed.setdefault(path, []).append(args[0])  # kept alive: its id is never reused
-
-        return hook
-
-    def post(path: str):
-        def hook(mod, args, out):
-            where.pop()
-            if isinstance(mod, _LAYERS) and isinstance(out, Tensor):
-                trace.produced.setdefault(path, []).append(out)  # kept alive: ids stay unique
-
-        return hook
-
-    for path, module in model.named_modules():
-        handles.append(module.register_forward_pre_hook(pre(path or "<root>", module)))
-        handles.append(module.register_forward_hook(post(path or "<root>")))
-    try:
-        with torch.no_grad(), _Recorder(trace, where):
-            out = model(dict(batch))
-        for t in _tensors(out):  # being returned is a read too (e.g. a conv output that is itself an output)
-            trace.readers[id(t)] = trace.readers.get(id(t), 0) + 1
-    finally:
-        for h in handles:
-            h.remove()
-    return trace
-
-
-def inference_graph(model: nn.Module, batch: Mapping[str, Any]) -> list[str]:
-    """The eval-mode forward of `model` on `batch` as a list: every module entered and every torch call
-    (with input shapes), in order. Equal lists = the same inference graph. Restores the training mode."""
-    was_training = model.training
-    model.eval()
-    try:
-        return _trace(model, batch).calls
-    finally:
-        model.train(was_training)
-
-
-def graph_digest(model: nn.Module, batch: Mapping[str, Any]) -> str:
-    """Short hash of `inference_graph` (what the bench rows record as `graph_sha`)."""
-    return hashlib.sha256("\n".join(inference_graph(model, batch)).encode()).hexdigest()[:12]
-
-
-# --- BatchNorm folding ----------------------------------------------------------------------------------
-
-
-def probe_batch(batch: Mapping[str, Any], size: int = PROBE_SIZE) -> dict[str, Any]:
-    """The first sample of `batch` with its image-like tensors (≥ 3-D) cropped to the top-left `size`×`size`."""
-    return {
-        k: v[:1][..., :size, :size] if isinstance(v, Tensor) and v.dim() >= 3 else v for k, v in batch.items()
-    }
-
-
-def find_fold_pairs(model: nn.Module, batch: Mapping[str, Any]) -> list[tuple[str, str]]:
-    """(layer path, BatchNorm path) pairs that can be folded, found on one eval forward (module doc, step 2)."""
-    modules = dict(model.named_modules())
-    trace = _trace(model, batch)
-    owner = {id(outs[0]): path for path, outs in trace.produced.items() if len(outs) == 1}
-    pairs = []
-    for bn_path, inputs in trace.consumed.items():
-        bn = modules[bn_path]
-        if len(inputs) != 1 or trace.runs.get(bn_path) != 1 or not _foldable_norm(bn):
-            continue
-        layer_path = owner.get(id(inputs[0]))
-        if layer_path is None or trace.runs.get(layer_path) != 1 or trace.readers.get(id(inputs[0])) != 1:
-            continue
-        layer, out = modules[layer_path], trace.produced[layer_path][0]
-        if _compatible(layer, bn, out):
-            pairs.append((layer_path, bn_path))
-    return pairs
-
-
-def _foldable_norm(bn: nn.Module) -> bool:
-    return isinstance(bn, _NORMS) and not bn.training and bn.running_mean is not None
-
-
-def _compatible(layer: nn.Module, bn: nn.Module, out: Tensor) -> bool:
-    if isinstance(layer, nn.Conv2d):
-        return isinstance(bn, nn.BatchNorm2d)
-    if isinstance(layer, nn.ConvTranspose2d):
-        return isinstance(bn, nn.BatchNorm2d) and layer.groups == 1
-    return isinstance(layer, nn.Linear) and isinstance(bn, nn.BatchNorm1d) and out.dim() == 2
-
-
-@torch.no_grad()
-def fold_into(layer: nn.Module, bn: nn.Module) -> None:
-    """Fold eval-mode `bn` into the preceding `layer` in place: y = s·(Wx + b − μ) + β, s = γ/√(σ² + ε)."""
-    w = layer.weight
-    scale = bn.running_var.double().add(bn.eps).rsqrt()
-    if bn.weight is not None:
-        scale = scale * bn.weight.double()
-    shift = -bn.running_mean.double() * scale
-    if bn.bias is not None:
-        shift = shift + bn.bias.double()
-    if layer.bias is not None:
-        shift = shift + layer.bias.double() * scale
-    out_dim = 1 if isinstance(layer, nn.ConvTranspose2d) else 0  # ConvTranspose2d weight is [in, out, k, k]
-    shape = [1] * w.dim()
-    shape[out_dim] = -1
-    layer.weight = nn.Parameter(w * scale.to(w.dtype).view(shape), requires_grad=w.requires_grad)
-    layer.bias = nn.Parameter(shift.to(w.dtype), requires_grad=w.requires_grad)
-
-
-def _replace(model: nn.Module, target: nn.Module, new: nn.Module) -> None:
-    for parent in model.modules():
-        for name, child in list(parent._modules.items()):
-            if child is target:
-                parent._modules[name] = new
-
-
-def fold_batchnorms(model: nn.Module, batch: Mapping[str, Any]) -> list[tuple[str, str]]:
-    """Fold every foldable BatchNorm of eval-mode `model` in place (see `find_fold_pairs`); returns the pairs."""
-    pairs = find_fold_pairs(model, batch)
-    modules = dict(model.named_modules())
-    for layer_path, bn_path in pairs:
-        fold_into(modules[layer_path], modules[bn_path])
-        _replace(model, modules[bn_path], nn.Identity())
-    return pairs
-
-
-def count_norms(model: nn.Module) -> int:
-    return sum(isinstance(m, _NORMS) for m in model.modules())
-
-
-# --- the fast model --------------------------------------------------------------------------------------
+from luseg.inference.fold import count_norms, probe_batch, rewrite_checked
 
 
 @dataclass
@@ -396,8 +190,15 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _rel_err(a: Tensor, b: Tensor) -> float:
-    return float((a.double() - b.double()).abs().max() / b.double().abs().max().clamp_min(1e-12))
+def fast_dtype(dtype: str | torch.dtype, device: torch.device) -> torch.dtype:
+    """`make_fast`'s dtype: "auto" is bf16 where native on `device` (see `native_bf16`), else fp32."""
+    if dtype == "auto":
+        return torch.bfloat16 if native_bf16(device) else torch.float32
+    if isinstance(dtype, str):
+        if dtype not in ("bf16", "fp32"):
+            raise LusegError(f"make_fast: dtype must be auto, bf16 or fp32, got {dtype!r}")
+        return torch.bfloat16 if dtype == "bf16" else torch.float32
+    return dtype
 
 
 def make_fast(
@@ -420,12 +221,7 @@ def make_fast(
     adds torch.compile (its first-call time is `report.compile_s`). `model` itself is not changed.
     """
     device = next(model.parameters()).device
-    if dtype == "auto":
-        dtype = torch.bfloat16 if native_bf16(device) else torch.float32
-    elif isinstance(dtype, str):
-        if dtype not in ("bf16", "fp32"):
-            raise LusegError(f"make_fast: dtype must be auto, bf16 or fp32, got {dtype!r}")
-        dtype = torch.bfloat16 if dtype == "bf16" else torch.float32
+    dtype = fast_dtype(dtype, device)
     example_batch = {k: v.to(device) if isinstance(v, Tensor) else v for k, v in example_batch.items()}
     net, dropped = _without_outside_modules(model)
     net = net.eval().float()
@@ -433,7 +229,9 @@ def make_fast(
         raise LusegError(f"make_fast: channels_last must be True, False or 'auto', got {channels_last!r}")
     report = FastReport(dropped=dropped, dtype=str(dtype).removeprefix("torch."))
     if fold or inference_forms:
-        _rewrite_checked(net, probe_batch(example_batch), report, fold, inference_forms)
+        done = rewrite_checked(net, probe_batch(example_batch), fold, inference_forms)
+        report.folded, report.inference_forms = done.folded, done.inference_forms
+        report.fold_rel_err, report.notes = done.fold_rel_err, done.notes
     report.norms_left = count_norms(net)
     net = net.to(dtype=dtype)
     fast = FastModel(net, dtype, True, report)
@@ -444,76 +242,6 @@ def make_fast(
     if compile:
         fast.compile_logits(example_batch)
     return fast
-
-
-def _swap_inference_forms(net: nn.Module) -> list[tuple[str, nn.Module, nn.Module]]:
-    """Replace, in place, every module that offers `inference_form()` (outermost first) by that form;
-    returns (path, original, form) for each, so the swap can be undone."""
-    swapped: list[tuple[str, nn.Module, nn.Module]] = []
-    for path, module in list(net.named_modules()):
-        inside = any(path.startswith(f"{p}.") for p, _, _ in swapped)
-        if not inside and callable(getattr(module, "inference_form", None)):
-            form = module.inference_form()
-            _replace(net, module, form)
-            swapped.append((path or "<root>", module, form))
-    return swapped
-
-
-def _rewrite_checked(
-    net: nn.Module, probe: Mapping[str, Any], report: FastReport, fold: bool, forms: bool
-) -> None:
-    """Fold (step 2) and swap in inference forms (step 2b) in place, in float64, and check the rewritten
-    logits against the original ones on the probe crop (module doc).
-
-    In float64 a correct rewrite changes the logits by ~1e-12 while a wrong one changes them by O(1), so
-    the check is sharp even for 150-layer networks (whose fp32 re-association noise reaches ~1e-4).
-    The weights are rounded to fp32 once, afterwards. A failed check undoes every rewrite.
-    """
-    probe64 = {
-        k: v.double() if isinstance(v, Tensor) and v.is_floating_point() else v for k, v in probe.items()
-    }
-    net.double()
-    saved, swapped = [], []
-    try:
-        with torch.no_grad():
-            before = net(dict(probe64))["logits"]
-            modules = dict(net.named_modules())
-            pairs = find_fold_pairs(net, probe64) if fold else []
-            saved = [
-                (modules[lp], modules[lp].weight, modules[lp].bias, modules[bp], nn.Identity())
-                for lp, bp in pairs
-            ]
-            for layer, _, _, bn, identity in saved:
-                fold_into(layer, bn)
-                _replace(net, bn, identity)
-            swapped = _swap_inference_forms(net) if forms else []
-            after = net(dict(probe64))["logits"]
-    except RuntimeError as err:  # a model that cannot run in float64: leave it as it is, say why
-        _undo(net, saved, swapped)
-        net.float()
-        report.notes.append(
-            f"BatchNorm folding and inference forms skipped: the float64 check failed to run "
-            f"({str(err).splitlines()[0]})"
-        )
-        return
-    report.fold_rel_err = _rel_err(after, before)
-    report.folded = len(pairs)
-    report.inference_forms = [path for path, _, _ in swapped]
-    if report.fold_rel_err > FOLD_RTOL:
-        note = f"rewrites undone: rewritten logits differ by {report.fold_rel_err:.2e} (relative, float64)"
-        warnings.warn(note, stacklevel=3)
-        report.notes.append(note)
-        report.folded, report.inference_forms = 0, []
-        _undo(net, saved, swapped)
-    net.float()
-
-
-def _undo(net: nn.Module, saved: list, swapped: list) -> None:
-    for _, original, form in reversed(swapped):
-        _replace(net, form, original)
-    for layer, weight, bias, bn, identity in saved:
-        layer.weight, layer.bias = weight, bias
-        _replace(net, identity, bn)
 
 
 def fast_inference(model: nn.Module, **options: Any) -> Callable[[Mapping[str, Any]], Tensor]:
@@ -528,58 +256,3 @@ def fast_inference(model: nn.Module, **options: Any) -> Callable[[Mapping[str, A
         return fast(batch)["logits"]
 
     return infer
-
-
-# --- parity -----------------------------------------------------------------------------------------------
-
-
-def parity(
-    reference: Callable[[Mapping[str, Any]], Mapping[str, Tensor]],
-    fast: Callable[[Mapping[str, Any]], Mapping[str, Tensor]],
-    batches: Iterable[Mapping[str, Any]],
-    *,
-    num_classes: int = NUM_CLASSES,
-    ignore_index: int = IGNORE_INDEX,
-) -> dict[str, Any]:
-    """Argmax agreement and mIoU of `reference` (fp32 eager) vs `fast` over `batches` (issue 7 item 2).
-
-    Returns `same_class` (fraction of all pixels, ignored ones included, with the same argmax),
-    `same_class_labelled` (over pixels whose label is not `ignore_index`), `pixels`, and — when the
-    batches carry `label` — `miou_reference`, `miou_fast`, `miou_delta` (fast − reference, in points of
-    percent, on the two obstacle classes, DESIGN §3.2) and both confusion matrices.
-    """
-    same = total = same_lab = total_lab = 0
-    cms = {
-        "reference": ConfusionMatrix(num_classes, ignore_index),
-        "fast": ConfusionMatrix(num_classes, ignore_index),
-    }
-    has_labels = False
-    with torch.inference_mode():
-        for batch in batches:
-            pred_ref = reference(batch)["logits"].argmax(1).cpu()
-            pred_fast = fast(batch)["logits"].argmax(1).cpu()
-            agree = pred_ref == pred_fast
-            same += int(agree.sum())
-            total += agree.numel()
-            label = batch.get("label")
-            if isinstance(label, Tensor):
-                has_labels = True
-                valid = label.cpu() != ignore_index
-                same_lab += int((agree & valid).sum())
-                total_lab += int(valid.sum())
-                cms["reference"].update(pred_ref, label)
-                cms["fast"].update(pred_fast, label)
-    if total == 0:
-        raise LusegError("parity: no batches")
-    out: dict[str, Any] = {"pixels": total, "same_class": same / total}
-    if has_labels:
-        ref, fst = cms["reference"].compute(), cms["fast"].compute()
-        out.update(
-            same_class_labelled=same_lab / total_lab if total_lab else float("nan"),
-            miou_reference=ref["mIoU"],
-            miou_fast=fst["mIoU"],
-            miou_delta=100.0 * (fst["mIoU"] - ref["mIoU"]),
-            confusion_reference=cms["reference"].matrix.tolist(),
-            confusion_fast=cms["fast"].matrix.tolist(),
-        )
-    return out

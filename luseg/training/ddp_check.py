@@ -1,8 +1,9 @@
 """The DDP smoke check behind `nox -s ddp_smoke` (tooling spec §6.1; issue 4 item 8).
 
     python -m luseg.training.ddp_check make-data DIR            # a toy LunarSeg-layout dataset (seconds)
-    torchrun --standalone --nproc-per-node 2 -m luseg.training.trainer --model luseg_rgb --profile smoke \
+    torchrun --standalone --nproc-per-node 2 -m luseg.cli train --model luseg_rgb --profile smoke \
         --data DIR --out RUNS/luseg_rgb --set train.epochs=4
+    torchrun --standalone --nproc-per-node 2 -m luseg.cli evaluate RUNS/luseg_rgb --split test
     python -m luseg.training.ddp_check verify RUNS/luseg_rgb   # artefacts + exact single-process re-evaluation
 
 `verify` checks what a 2-process run must leave behind: DONE, a safe-loading config, one

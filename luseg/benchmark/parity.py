@@ -1,0 +1,140 @@
+"""`luseg bench --parity RUN`: does the fast inference path give a trained run's answers? (issue 7 item 2)
+
+`parity(reference, fast, batches)` measures what the issue's parity targets need: the fraction of pixels
+with the same argmax class and the mIoU of each against the labels (luseg.metrics). `run_parity`
+applies it to fp32 eager and `make_fast` on every image of a run's split and checks `PARITY_TARGETS`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from luseg import IGNORE_INDEX, NUM_CLASSES
+from luseg.benchmark.measure import measured_on, timestamp
+from luseg.data import build_dataset, make_loader
+from luseg.distributed import pick_device
+from luseg.errors import LusegError
+from luseg.evaluation.evaluate import load_run_model
+from luseg.inference.fast import make_fast
+from luseg.metrics import ConfusionMatrix
+from luseg.runs import Run
+
+PARITY_TARGETS = {"same_class": 0.995, "miou_delta_points": 0.2}  # issue 7 item 2
+
+
+def parity(
+    reference: Callable[[Mapping[str, Any]], Mapping[str, Tensor]],
+    fast: Callable[[Mapping[str, Any]], Mapping[str, Tensor]],
+    batches: Iterable[Mapping[str, Any]],
+    *,
+    num_classes: int = NUM_CLASSES,
+    ignore_index: int = IGNORE_INDEX,
+) -> dict[str, Any]:
+    """Argmax agreement and mIoU of `reference` (fp32 eager) vs `fast` over `batches` (issue 7 item 2).
+
+    Returns `same_class` (fraction of all pixels, ignored ones included, with the same argmax),
+    `same_class_labelled` (over pixels whose label is not `ignore_index`), `pixels`, and — when the
+    batches carry `label` — `miou_reference`, `miou_fast`, `miou_delta` (fast − reference, in points of
+    percent, on the two obstacle classes, DESIGN §3.2) and both confusion matrices.
+    """
+    same = total = same_lab = total_lab = 0
+    cms = {
+        "reference": ConfusionMatrix(num_classes, ignore_index),
+        "fast": ConfusionMatrix(num_classes, ignore_index),
+    }
+    has_labels = False
+    with torch.inference_mode():
+        for batch in batches:
+            pred_ref = reference(batch)["logits"].argmax(1).cpu()
+            pred_fast = fast(batch)["logits"].argmax(1).cpu()
+            agree = pred_ref == pred_fast
+            same += int(agree.sum())
+            total += agree.numel()
+            label = batch.get("label")
+            if isinstance(label, Tensor):
+                has_labels = True
+                valid = label.cpu() != ignore_index
+                same_lab += int((agree & valid).sum())
+                total_lab += int(valid.sum())
+                cms["reference"].update(pred_ref, label)
+                cms["fast"].update(pred_fast, label)
+    if total == 0:
+        raise LusegError("parity: no batches")
+    out: dict[str, Any] = {"pixels": total, "same_class": same / total}
+    if has_labels:
+        ref, fst = cms["reference"].compute(), cms["fast"].compute()
+        out.update(
+            same_class_labelled=same_lab / total_lab if total_lab else float("nan"),
+            miou_reference=ref["mIoU"],
+            miou_fast=fst["mIoU"],
+            miou_delta=100.0 * (fst["mIoU"] - ref["mIoU"]),
+            confusion_reference=cms["reference"].matrix.tolist(),
+            confusion_fast=cms["fast"].matrix.tolist(),
+        )
+    return out
+
+
+def run_parity(
+    run_dir: str | Path,
+    split: str = "test",
+    checkpoint: str = "best",
+    device: str = "cpu",
+    batch_size: int | None = None,
+    limit: int | None = None,
+    data_root: str | None = None,
+) -> dict[str, Any]:
+    """fp32 eager vs `fast` on every image of a trained run's `split` (`parity`)."""
+    dev = pick_device(device)
+    run = Run(run_dir)
+    model, cfg, _ = load_run_model(run, checkpoint, dev)
+    model.eval()
+    data_cfg = dict(cfg["data"])
+    if limit is not None:
+        data_cfg["limit"] = limit
+    if data_root is not None:
+        data_cfg["root"] = data_root
+    dataset = build_dataset(data_cfg, split, train=False)
+    bs = batch_size or int((cfg.get("eval") or {}).get("batch_size") or 1)
+    loader = make_loader(dataset, bs, train=False, seed=0)
+    fast = make_fast(model, next(iter(loader)))
+
+    def reference(batch: Mapping[str, Any]) -> Mapping[str, Tensor]:
+        inputs = {k: v.to(dev) for k, v in batch.items() if isinstance(v, Tensor)}
+        return model(inputs)
+
+    result = parity(reference, fast, loader)
+    same_ok = result["same_class"] >= PARITY_TARGETS["same_class"]
+    miou_ok = abs(result.get("miou_delta", float("nan"))) <= PARITY_TARGETS["miou_delta_points"]
+    return {
+        "run": str(run.path),
+        "split": split,
+        "checkpoint": checkpoint,
+        "images": len(dataset),
+        **result,
+        "targets": PARITY_TARGETS,
+        "targets_met": bool(same_ok and miou_ok),
+        "fast": asdict(fast.report),
+        "hardware": measured_on(dev),
+        "date": timestamp(),
+    }
+
+
+def format_parity(r: Mapping[str, Any]) -> str:
+    line = f"parity {r['run']} ({r['split']}, {r['images']} images): same class {100 * r['same_class']:.3f} % of {r['pixels']} px"
+    if "miou_fast" in r:
+        line += (
+            f"; mIoU fp32 {100 * r['miou_reference']:.2f}, fast {100 * r['miou_fast']:.2f} "
+            f"(delta {r['miou_delta']:+.2f} points)"
+        )
+    line += f"; targets (>= 99.5 %, |delta| <= 0.2): {'met' if r['targets_met'] else 'NOT met'}"
+    fast = r["fast"]
+    forms = f", inference form of {', '.join(fast['inference_forms'])}" if fast.get("inference_forms") else ""
+    return (
+        line + f"\nfast path: {fast['folded']} BN folded, {fast['norms_left']} left, {fast['dtype']}{forms}"
+    )

@@ -1,0 +1,303 @@
+"""Running a sweep plan: train the runs, write the bench files, one process per run (DESIGN §3.6-3.7).
+
+- **Skip, resume, continue.** An item with a finished copy (DONE in its folder, a linked folder, or any
+  `<runs-root>/*/<run_id>` trained on the same data folder) is skipped and linked into every folder
+  that lists it, so sweeps may run in any order; a started run is resumed by the trainer (from
+  checkpoints/last.pt); a failing run is reported and the sweep goes on; runs whose teacher failed are
+  skipped; all failures are listed at the end and the exit code is 1.
+- **One process per run.** A run whose folder another process holds (another shard, or the same sweep
+  launched twice: `luseg.runs.run_lock`) is put off with a line naming that process; the sweep comes
+  back to it at the end, waits until it is free, then finds it DONE or resumes it. So two launches of
+  the same sweep train every run once, and N launches leapfrog through the plan (`luseg reproduce --jobs`).
+- **Manifests.** Each sweep folder gets `sweep-<profile>.json` (`luseg.experiment.plan`). Run ids hash
+  the config, not the data, so a runs folder holds one dataset: a manifest naming another dataset
+  (name, layout, generator meta or folder) is refused.
+- **Data.** A missing dataset folder that a run to train needs is an error that says how to make it.
+- **Bench items** measure with `luseg.benchmark.bench` into `<runs-root>/<sweep>/bench-<profile>.json`.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from functools import partial
+from pathlib import Path
+from typing import Any, TextIO
+
+from luseg.config import EXPERIMENTS
+from luseg.errors import LusegError
+from luseg.experiment.datasets import missing_hint
+from luseg.experiment.plan import BenchJob, Item, Plan, select_shard
+from luseg.runs import Run, RunBusy, finished_copy, read_json, wait_for_run, write_json
+
+# Measures one bench job and writes its rows (a JSON list) to the given file; raises on failure.
+BenchRunner = Callable[[BenchJob, Path], None]
+
+
+# --- finished copies ---------------------------------------------------------------------------------
+
+
+def _same_data(path: Path, root: str | None) -> bool:
+    """Whether the run at `path` was trained on the data folder `root` (its config.yaml data.root)."""
+    try:
+        stored = (Run(path).read_config().get("data") or {}).get("root")
+    except LusegError:
+        return False
+    if root is None or stored is None:
+        return stored == root
+    return Path(stored).resolve() == Path(root).resolve()
+
+
+def find_done(item: Item, runs_root: Path) -> Path | None:
+    """A finished copy of `item`: its own folder, a linked one, or any `<runs-root>/*/<run_id>` on the same data."""
+    if item.kind == "bench":
+        path = runs_root / item.folder / item.run_id
+        return path if path.is_file() else None
+    root = ((item.config or {}).get("data") or {}).get("root")
+    return finished_copy(runs_root, item.run_id, [item.folder, *item.links], lambda p: _same_data(p, root))
+
+
+def status(item: Item, runs_root: Path) -> str:
+    """done | partial (started, no DONE: the trainer resumes it) | new."""
+    if find_done(item, runs_root) is not None:
+        return "done"
+    home = runs_root / item.folder / item.run_id
+    if item.kind == "train" and (Run(home).config.is_file() or Run(home).last.is_file()):
+        return "partial"
+    return "new"
+
+
+def _link(target: Path, link: Path) -> None:
+    """A relative symbolic link `link` -> `target` (nothing to do when `link` exists)."""
+    if link.exists() or link.is_symlink() or target.absolute() == link.absolute():
+        return
+    link.parent.mkdir(parents=True, exist_ok=True)
+    os.symlink(os.path.relpath(target.resolve(), link.parent.resolve()), link, target_is_directory=True)
+
+
+def _materialise(item: Item, runs_root: Path, folders: Sequence[str]) -> Path | None:
+    """Link a finished copy of `item` into each of `folders`; returns the finished copy (or None)."""
+    done = find_done(item, runs_root)
+    if done is not None and item.kind == "train":
+        for folder in folders:
+            _link(done, runs_root / folder / item.run_id)
+    return done
+
+
+# --- before the first item ---------------------------------------------------------------------------
+
+
+def check_data(plan: Plan, todo: Sequence[Item]) -> None:
+    """Raise one clear error when a dataset folder that a run to train needs is missing."""
+    for folder, ds, root in plan.missing_data(todo):
+        raise LusegError(
+            f"dataset folder {root} ({ds.get('name')}, sweep {folder}) is missing: "
+            f"{missing_hint(ds, plan.profile, root)}"
+        )
+
+
+def write_manifests(plan: Plan, runs_root: Path) -> None:
+    """Write `<runs-root>/<sweep>/sweep-<profile>.json`; refuse to mix two datasets in one folder."""
+    for folder, manifest in plan.manifests.items():
+        path = runs_root / folder / f"sweep-{plan.profile}.json"
+        if path.is_file() and "dataset" in manifest:
+            old = read_json(path).get("dataset") or {}
+            new = manifest["dataset"]
+            if new.get("meta") is None and old.get("root") == new.get("root"):
+                new.update(meta=old.get("meta"), meta_file=old.get("meta_file"))  # data folder gone since
+            # The generator's meta identifies a simulated dataset wherever it lies; else its folder does.
+            same = ("meta",) if old.get("meta") and new.get("meta") else ("root",)
+            if any(old.get(k) != new.get(k) for k in ("name", "layout", *same)):
+                raise LusegError(
+                    f"{path}: these runs were made on {old.get('name')} ({old.get('root')}, meta {old.get('meta')}); "
+                    f"now {new.get('name')} ({new.get('root')}, meta {new.get('meta')}). Run ids do not hash the "
+                    "data, so use another --runs-root for another dataset"
+                )
+        write_json(path, manifest)
+
+
+# --- bench items -------------------------------------------------------------------------------------
+
+
+def run_bench_job(
+    job: BenchJob, json_path: Path, *, experiments: Path | None = None, out: TextIO | None = None
+) -> None:
+    """Measure `job` with `luseg.benchmark.bench.run_bench` (this is the one call into the benchmark layer)."""
+    from luseg.benchmark.bench import BenchOptions, run_bench
+
+    options = {
+        "size": job.size, "batch": job.batch, "runs": job.runs, "warmup": job.warmup,
+        "precisions": job.precisions, "device": job.device, "threads": job.threads, "seed": job.seed,
+        "recipe": job.recipe, "note": job.note,
+    }  # fmt: skip
+    opts = BenchOptions(profile=job.profile, **{k: v for k, v in options.items() if v is not None})
+    run_bench(
+        list(job.models), opts, json_path, partial(print, file=out or sys.stdout, flush=True), experiments
+    )
+
+
+def _run_bench(item: Item, runs_root: Path, bench: BenchRunner, device: str | None) -> None:
+    """Write the item's bench file: measured into a temporary name, renamed when complete."""
+    path = runs_root / item.folder / item.run_id
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.unlink(missing_ok=True)
+    job = item.bench
+    if device and job.device is None:
+        job = replace(job, device=device.split(":")[0])  # luseg bench takes cpu or cuda
+    try:
+        bench(job, tmp)
+        if not tmp.is_file():
+            raise LusegError(f"luseg bench of {', '.join(job.models)} wrote no JSON")
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    os.replace(tmp, path)
+
+
+# --- the loop ----------------------------------------------------------------------------------------
+
+
+@dataclass
+class Outcome:
+    done: list[str] = field(default_factory=list)
+    trained: list[str] = field(default_factory=list)
+    failed: list[tuple[str, str]] = field(default_factory=list)
+    incomplete: list[str] = field(default_factory=list)
+
+
+def _duration(seconds: float) -> str:
+    seconds = round(seconds)
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
+
+
+def execute(
+    plan: Plan,
+    runs_root: str | Path,
+    *,
+    shard: tuple[int, int] = (0, 1),
+    device: str | None = None,
+    experiments: Path = EXPERIMENTS,
+    bench: BenchRunner | None = None,
+    out: TextIO | None = None,
+    skip_bench: bool = False,
+) -> Outcome:
+    """Run the shard's items in plan order (module docstring). Returns what happened to each."""
+    from luseg.training.trainer import train
+
+    out = out or sys.stdout
+    runs_root = Path(runs_root)
+    bench = bench or partial(run_bench_job, experiments=experiments, out=out)
+    selection = [(i, o) for i, o in select_shard(plan, *shard) if not (skip_bench and i.kind == "bench")]
+    todo = [item for item, _ in selection if status(item, runs_root) != "done"]
+    left = {item.run_id for item in todo}  # for the ETA: items still to train or bench
+    check_data(plan, todo)
+    write_manifests(plan, runs_root)
+    result = Outcome()
+    failed: set[str] = set()
+    start = time.perf_counter()
+    spent: list[float] = []
+    total = len(selection)
+
+    def say(text: str) -> None:
+        print(text, file=out, flush=True)
+
+    queue = [(k, item, owned) for k, (item, owned) in enumerate(selection, 1)]
+    busy: list[tuple[int, Item, bool, Path]] = []  # held by another process: come back at the end
+    while queue or busy:
+        if not queue:
+            k, item, owned, held = busy.pop(0)
+            say(f"[{k}/{total}] {item.name}: waiting for {held} (in use by another process)")
+            wait_for_run(held)
+            queue.append((k, item, owned))
+        k, item, owned = queue.pop(0)
+        head = f"[{k}/{total}] {item.name} ({item.label}{'' if item.seed is None else f', seed {item.seed}'})"
+        if not owned:
+            head += " [dependency of this shard]"
+        if _materialise(item, runs_root, [item.folder, *item.links]) is not None:
+            left.discard(item.run_id)
+            result.done.append(item.name)
+            say(f"{head}: done, skipped")
+            continue
+        bad = [d for d in item.deps if d in failed]
+        if bad:
+            left.discard(item.run_id)
+            failed.add(item.run_id)
+            result.failed.append((item.name, f"skipped: its teacher {bad[0]} failed"))
+            say(f"{head}: skipped (teacher {bad[0]} failed)")
+            continue
+        eta = _duration(sum(spent) / len(spent) * len(left)) if spent else "n/a"
+        left.discard(item.run_id)
+        what = (
+            "benchmarking" if item.kind == "bench" else status(item, runs_root).replace("partial", "resuming")
+        )
+        say(
+            f"{head}: {what.replace('new', 'training')} (elapsed {_duration(time.perf_counter() - start)}, ETA {eta})"
+        )
+        t0 = time.perf_counter()
+        try:
+            if item.kind == "bench":
+                _run_bench(item, runs_root, bench, device)
+            else:
+                for dep in item.deps:  # the teacher must sit beside its Stage II run (luseg.training.teacher)
+                    _materialise(plan.item(dep), runs_root, [item.folder])
+                train(
+                    item.config, runs_root / item.folder / item.run_id, device=device, experiments=experiments,
+                    teacher_overrides=item.teacher_overrides,
+                )  # fmt: skip
+        except KeyboardInterrupt:
+            say(f"{head}: interrupted")
+            raise
+        except RunBusy as err:  # another shard (or a second launch of this one) is on it
+            busy.append((k, item, owned, err.path))
+            say(f"{head}: skipped for now: {err}; coming back to it")
+            continue
+        except Exception as err:  # one run's failure must not stop the sweep
+            failed.add(item.run_id)
+            message = f"{type(err).__name__}: {err}" if not isinstance(err, LusegError) else str(err)
+            result.failed.append((item.name, message))
+            traceback.print_exc(file=sys.stderr)
+            say(f"{head}: FAILED ({message.splitlines()[0] if message else type(err).__name__})")
+            spent.append(time.perf_counter() - t0)
+            continue
+        spent.append(time.perf_counter() - t0)
+        if _materialise(item, runs_root, [item.folder, *item.links]) is None:
+            result.incomplete.append(item.name)
+            say(f"{head}: stopped before DONE (rerun to continue)")
+        else:
+            result.trained.append(item.name)
+            say(f"{head}: done in {_duration(spent[-1])}")
+    return result
+
+
+def summary(result: Outcome, out: TextIO) -> int:
+    """Print what happened; returns the exit code (1 when any run failed)."""
+    print(
+        f"sweep: {len(result.trained)} run now, {len(result.done)} already done, "
+        f"{len(result.incomplete)} incomplete, {len(result.failed)} failed",
+        file=out,
+    )
+    for name in result.incomplete:
+        print(f"  incomplete: {name} (rerun the same command to continue)", file=out)
+    if result.failed:
+        print(f"{len(result.failed)} run(s) failed:", file=out)
+        for name, message in result.failed:
+            print(f"  {name}: {message.splitlines()[0] if message else ''}", file=out)
+        return 1
+    return 0
+
+
+def run_plan(plan: Plan, *, runs_root: str | Path, out: TextIO | None = None, **options: Any) -> int:
+    """`luseg sweep` without the printing options: the plan's notes, its items, the summary; the exit code.
+    `options` are `execute`'s (shard, device, experiments, bench, skip_bench)."""
+    out = out or sys.stdout
+    for note in plan.notes:
+        print(note, file=out)
+    result = execute(plan, runs_root, out=out, **options)
+    return summary(result, out)

@@ -1,0 +1,427 @@
+"""`luseg export RUN --format onnx`: a run's inference network as an ONNX model, checked in ONNX Runtime (issue 14).
+
+What is exported: `InferenceNetwork(model)`, the run's model in eval mode taking the two batch tensors
+`rgb` [B,3,H,W] and `depth` [B,1,H,W] and returning `logits` [B,3,H,W] only. It is built from the
+checkpoint with the test-time config (`inference_config`), so a LuSeg Stage II exports without its
+Stage I teacher (which is not even in the module tree, DESIGN §3.5) and auxiliary outputs (the CDFM
+features) are not computed. H, W are fixed to the run's `data.size`; the batch axis is dynamic. A model
+that ignores an input (luseg_rgb: depth) has no such input in the file; `ort_runtime.feeds` copes.
+
+Exporter: `torch.onnx.export(..., dynamo=False)` (the TorchScript tracer), opset 18. Measured with
+torch 2.13 on the five models of the main table at smoke size: the tracer exports all five in 3-18 s
+each once CLFT's antialiased bicubic position-embedding resize has a symbolic (`_bicubic_aa` below:
+ONNX Resize-18 cubic with antialias; a = -0.5 and exclude_outside, as torch's antialias kernel); the
+torch.export (dynamo) exporter also exports all five with the same agreement, but needs `onnxscript`
+and took 16-100 s per model on the same 2-core machine, too slow for the test suite's budget.
+
+Always validated before the file appears: ONNX Runtime (CPU execution provider) against PyTorch eager
+fp32 on `frames` frames of the run's `split` (evenly spaced), reporting the largest |Δlogit|, the
+argmax agreement and both mIoUs (`luseg.benchmark.parity.parity`). fp32 must agree on ≥ 99.9 % of the
+pixels, else the command fails with one line and writes nothing (the model goes to a temporary name
+beside `--out` and is written to `--out`, atomically, only after the check). `--precision int8`
+quantizes that fp32 model (`onnx_quant.quantize_int8`, calibrated on training frames; the measured
+choice of its settings is in that module) and reports its agreement against eager fp32 too, with
+issue 14's goal (≥ 99 % of pixels, mIoU within 0.5 points) and whether it is met. Latency (batch 1,
+median) of torch eager fp32, ORT fp32 and ORT int8 is measured on this machine at equal threads. Everything goes to `FILE.onnx.json` beside the model, with the CPU and its flags.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import platform
+import shutil
+import tempfile
+import time
+import warnings
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch.utils.data import Subset
+
+from luseg.atomic import write_with
+from luseg.benchmark.parity import parity
+from luseg.config import merge
+from luseg.data import build_dataset, make_loader
+from luseg.errors import LusegError
+from luseg.hardware import cpu_features, cpu_name
+from luseg.interop.onnx_quant import has_vnni, quantize_int8
+from luseg.interop.ort_runtime import latency_stats, ort_latency, require, run_logits, session, time_calls
+from luseg.runs import Run, model_label, run_id, write_json
+
+SCHEMA = "luseg.onnx/1"
+FORMATS = ("onnx",)
+PRECISIONS = ("fp32", "int8")
+OPSET = 18  # Resize's antialias attribute (CLFT's position-embedding resample) needs opset 18
+FP32_MIN_AGREEMENT = 0.999  # below this the export fails (issue 14 item 2)
+INT8_GOAL = {"agreement": 0.99, "miou_points": 0.5}  # reported, not enforced (issue 14 item 1)
+INPUTS = ("rgb", "depth")
+
+
+class InferenceNetwork(nn.Module):
+    """rgb [B,3,H,W], depth [B,1,H,W] → logits [B,C,H,W]: the wrapped model's eval forward, logits only."""
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, rgb: Tensor, depth: Tensor) -> Tensor:
+        return self.model({"rgb": rgb, "depth": depth})["logits"]
+
+
+# --- the exporter ------------------------------------------------------------------------------------
+
+
+def _bicubic_aa(g, x, output_size, align_corners, scales_h=None, scales_w=None):
+    """aten::_upsample_bicubic2d_aa (F.interpolate bicubic, antialias=True) as ONNX Resize-18."""
+    from torch.onnx.symbolic_helper import _maybe_get_const
+
+    def ints(values: list[int]):
+        return g.op("Constant", value_t=torch.tensor(values, dtype=torch.int64))
+
+    # Shape → Slice rather than Shape(start, end): the tracer's constant folding drops start/end.
+    batch_channels = g.op("Slice", g.op("Shape", x), ints([0]), ints([2]), ints([0]))
+    sizes = g.op("Concat", batch_channels, g.op("Cast", output_size, to_i=7), axis_i=0)  # 7 = INT64
+    empty = g.op("Constant", value_t=torch.tensor([], dtype=torch.float32))
+    corners = bool(_maybe_get_const(align_corners, "b"))
+    return g.op(
+        "Resize", x, empty, empty, sizes, mode_s="cubic", antialias_i=1, cubic_coeff_a_f=-0.5,
+        exclude_outside_i=1, coordinate_transformation_mode_s="align_corners" if corners else "half_pixel",
+    )  # fmt: skip
+
+
+_symbolics_registered = False
+
+
+def _register_symbolics() -> None:
+    global _symbolics_registered
+    if not _symbolics_registered:
+        torch.onnx.register_custom_op_symbolic("aten::_upsample_bicubic2d_aa", _bicubic_aa, OPSET)
+        _symbolics_registered = True
+
+
+def export_onnx(model: nn.Module, size: tuple[int, int], path: str | Path, opset: int = OPSET) -> list[str]:
+    """Write the ONNX model of `model`'s inference network at H, W = `size` (dynamic batch) to `path`;
+    returns the names of the inputs the file has."""
+    onnx = require("onnx")
+    _register_symbolics()
+    # eval() on the wrapper: the exporter puts the wrapper back in its own mode afterwards.
+    net = InferenceNetwork(model).eval()
+    h, w = size
+    example = (torch.rand(2, 3, h, w), torch.rand(2, 1, h, w))  # batch 2: no size-1 specialisation
+    dynamic = {name: {0: "batch"} for name in (*INPUTS, "logits")}
+    with warnings.catch_warnings(), torch.no_grad():
+        # The tracer warns on every shape check it freezes (H, W are fixed on purpose) and that it
+        # is the legacy exporter (chosen on purpose, module docstring).
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(
+            net, example, str(path), dynamo=False, opset_version=opset, input_names=list(INPUTS),
+            output_names=["logits"], dynamic_axes=dynamic, do_constant_folding=True,
+        )  # fmt: skip
+    return [i.name for i in onnx.load(str(path), load_external_data=False).graph.input]
+
+
+# --- frames and the comparison ----------------------------------------------------------------------
+
+
+def load_frames(
+    cfg: Mapping[str, Any], split: str, n: int, data_root: str | None = None, batch_size: int | None = None
+) -> list[dict[str, Tensor]]:
+    """`n` frames of `split` of the run's dataset (evenly spaced over the split, never augmented), in
+    batches of `batch_size` (default: the run's eval batch size): dicts with rgb, depth, label."""
+    if n < 1:
+        raise LusegError(f"export: --frames / --calib-frames must be >= 1 (got {n})")
+    data_cfg = merge(cfg["data"], {"root": data_root}) if data_root else cfg["data"]
+    dataset = build_dataset(data_cfg, split, train=False, seed=int(cfg.get("seed", 0)))
+    if len(dataset) == 0:
+        raise LusegError(f"{data_cfg['root']}: split {split!r} has no frames")
+    picks = sorted(set(np.linspace(0, len(dataset) - 1, min(n, len(dataset))).round().astype(int).tolist()))
+    batch_size = batch_size or int((cfg.get("eval") or {}).get("batch_size") or 1)
+    loader = make_loader(Subset(dataset, picks), batch_size, train=False, seed=0)
+    return [{k: b[k] for k in (*INPUTS, "label")} for b in loader]
+
+
+def eager_logits(model: nn.Module, frames: Sequence[Mapping[str, Tensor]]) -> list[Tensor]:
+    """PyTorch eager fp32 logits of each batch: the reference every ONNX model is checked against."""
+    model.eval()
+    with torch.no_grad():
+        return [model(b)["logits"].float() for b in frames]
+
+
+def compare(sess: Any, frames: Sequence[Mapping[str, Tensor]], reference: Sequence[Tensor]) -> dict[str, Any]:
+    """ONNX Runtime `sess` against the `reference` logits on `frames`: max |Δlogit|, argmax agreement,
+    mIoU of each against the labels and the difference in points."""
+    batches, max_diff, max_logit = [], 0.0, 0.0
+    for batch, ref in zip(frames, reference, strict=True):
+        got = torch.from_numpy(run_logits(sess, batch))
+        if got.shape != ref.shape:
+            raise LusegError(f"ONNX logits have shape {list(got.shape)}, PyTorch {list(ref.shape)}")
+        max_diff = max(max_diff, float((got - ref).abs().max()))
+        max_logit = max(max_logit, float(ref.abs().max()))
+        batches.append({"reference": ref, "onnx": got, "label": batch["label"]})
+    p = parity(lambda b: {"logits": b["reference"]}, lambda b: {"logits": b["onnx"]}, batches)
+    return {
+        "max_abs_diff": max_diff,
+        "max_abs_logit": max_logit,
+        "argmax_agreement": p["same_class"],
+        "pixels": p["pixels"],
+        "miou_eager": p["miou_reference"],
+        "miou_onnx": p["miou_fast"],
+        "miou_delta_points": p["miou_delta"],
+    }
+
+
+def meets_int8_goal(result: Mapping[str, Any]) -> bool:
+    delta = result["miou_delta_points"]
+    return result["argmax_agreement"] >= INT8_GOAL["agreement"] and (
+        delta is None or not np.isfinite(delta) or abs(delta) <= INT8_GOAL["miou_points"]
+    )
+
+
+# --- latency -----------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def torch_threads(n: int | None) -> Iterator[int]:
+    before = torch.get_num_threads()
+    torch.set_num_threads(int(n or before))
+    try:
+        yield torch.get_num_threads()
+    finally:
+        torch.set_num_threads(before)
+
+
+def latencies(
+    model: nn.Module,
+    size: tuple[int, int],
+    onnx_paths: Mapping[str, Path],
+    *,
+    runs: int,
+    warmup: int = 3,
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Batch-1 latency of torch eager fp32 and of each ONNX model (`{"ort_fp32": path, ...}`), at equal threads."""
+    h, w = size
+    x = {"rgb": torch.rand(1, 3, h, w), "depth": torch.rand(1, 1, h, w)}
+    with torch_threads(threads) as n, torch.no_grad():
+        rows = {"torch_eager_fp32": latency_stats(time_calls(lambda: model(x), runs, warmup), 1)}
+    rows.update({name: ort_latency(path, 1, runs, warmup, n) for name, path in onnx_paths.items()})
+    base = rows["torch_eager_fp32"]["median_ms"]
+    for row in rows.values():
+        row["speedup_vs_torch_eager"] = base / row["median_ms"]
+    return {"batch": 1, "threads": n, "runs": runs, "warmup": warmup, "rows": rows}
+
+
+# --- the command ------------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def temporary_paths(out: Path, n: int) -> Iterator[list[Path]]:
+    """`n` temporary file names beside `out` (the `.<name>.<random>.tmp` pattern of luseg.atomic, so
+    `remove_stale_temporaries` knows them), removed on the way out whatever happens."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    paths = []
+    try:
+        for _ in range(n):
+            fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+            os.close(fd)
+            paths.append(Path(name))
+        yield paths
+    finally:
+        for p in paths:
+            p.unlink(missing_ok=True)
+
+
+def sidecar(out: str | Path) -> Path:
+    """The JSON record beside an exported model: FILE.onnx → FILE.onnx.json."""
+    return Path(f"{out}.json")
+
+
+def _check_choices(fmt: str, precision: str) -> None:
+    if fmt not in FORMATS:
+        raise LusegError(f"export: format {fmt!r} is not supported (supported: {', '.join(FORMATS)})")
+    if precision not in PRECISIONS:
+        raise LusegError(
+            f"export: precision {precision!r} is not supported (supported: {', '.join(PRECISIONS)})"
+        )
+
+
+def export_run(
+    run_dir: str | Path,
+    out: str | Path,
+    *,
+    fmt: str = "onnx",
+    precision: str = "fp32",
+    frames: int = 8,
+    split: str = "test",
+    data_root: str | None = None,
+    checkpoint: str = "best",
+    calib_frames: int = 32,
+    runs: int = 20,
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Export, validate and time the inference network of `run_dir` as `out` (+ `out`.json); returns the record.
+    `runs=0` skips the latency measurement."""
+    from luseg.evaluation.evaluate import load_run_model
+
+    _check_choices(fmt, precision)
+    ort, onnx = require("onnxruntime"), require("onnx")
+    out = Path(out)
+    model, cfg, ckpt = load_run_model(Run(run_dir), checkpoint)
+    model.eval()
+    test = load_frames(cfg, split, frames, data_root)
+    size = tuple(int(s) for s in test[0]["rgb"].shape[-2:])
+    calib = load_frames(cfg, "train", calib_frames, data_root, 1) if precision == "int8" else []
+    reference = eager_logits(model, test)
+
+    with temporary_paths(out, 2) as (fp32_path, int8_path), torch_threads(threads) as n:
+        inputs = export_onnx(model, size, fp32_path)
+        checks = {"fp32": compare(session(fp32_path, n), test, reference)}
+        agreement = checks["fp32"]["argmax_agreement"]
+        if agreement < FP32_MIN_AGREEMENT:
+            raise LusegError(
+                f"export: ONNX Runtime fp32 agrees with PyTorch eager on only {100 * agreement:.3f} % of pixels "
+                f"(< {100 * FP32_MIN_AGREEMENT:.1f} %; max |Δlogit| {checks['fp32']['max_abs_diff']:.3g}); "
+                f"nothing written"
+            )
+        quant, timed = None, {"ort_fp32": fp32_path}
+        if precision == "int8":
+            quant = quantize_int8(fp32_path, int8_path, calib)
+            checks["int8"] = compare(session(int8_path, n), test, reference)
+            checks["int8"]["meets_goal"] = meets_int8_goal(checks["int8"])
+            timed["ort_int8"] = int8_path
+        latency = latencies(model, size, timed, runs=runs, threads=n) if runs > 0 else None
+        final = int8_path if precision == "int8" else fp32_path
+        size_bytes = {name: p.stat().st_size for name, p in (("fp32", fp32_path), ("int8", int8_path))}
+        with open(final, "rb") as src:  # fsynced, umask permissions, renamed over `out` (luseg.atomic)
+            write_with(out, lambda f: shutil.copyfileobj(src, f, 1 << 20))
+
+    h, w = size
+    record = {
+        "schema": SCHEMA,
+        "file": out.name,
+        "bytes": size_bytes[precision],
+        "bytes_fp32": size_bytes["fp32"],
+        "format": fmt,
+        "precision": precision,
+        "opset": OPSET,
+        "exporter": f"torch.onnx.export (TorchScript tracer, dynamo=False), torch {torch.__version__}",
+        "inputs": {name: ["batch", 3 if name == "rgb" else 1, h, w] for name in inputs},
+        "outputs": {"logits": ["batch", int(reference[0].shape[1]), h, w]},
+        "size": [h, w],
+        "run": str(Path(run_dir).resolve()),
+        "run_id": run_id(cfg),
+        "model": cfg["model"].get("name"),
+        "label": model_label(cfg),
+        "profile": cfg.get("profile"),
+        "checkpoint": checkpoint,
+        "checkpoint_epoch": int(ckpt.get("epoch", -1)),
+        "validation": {
+            "reference": "PyTorch eager fp32",
+            "runtime": "ONNX Runtime, CPUExecutionProvider",
+            "split": split,
+            "frames": sum(len(b["rgb"]) for b in test),
+            "data_root": str(data_root or cfg["data"].get("root")),
+            "fp32_min_agreement": FP32_MIN_AGREEMENT,
+            "int8_goal": INT8_GOAL,
+            **checks,
+        },
+        "quantization": quant,
+        "latency": latency,
+        "versions": {
+            "torch": torch.__version__,
+            "onnx": onnx.__version__,
+            "onnxruntime": ort.__version__,
+            "python": platform.python_version(),
+        },
+        "hardware": {
+            "cpu": cpu_name(),
+            "cpu_flags": cpu_features(),
+            "vnni": has_vnni(),
+            "cpu_cores": os.cpu_count(),
+            "threads": n,
+        },
+        "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+    }
+    write_json(sidecar(out), record)
+    return record
+
+
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{100 * x:.2f}"
+
+
+def format_record(r: Mapping[str, Any]) -> str:
+    """The lines `luseg export` prints: what was written, the checks, the latencies, the CPU."""
+    v = r["validation"]
+    f32 = v["fp32"]
+    what = "int8 QDQ" if r["precision"] == "int8" else "fp32"
+    lines = [
+        f"exported {r['label']} ({r['checkpoint']} checkpoint) → {r['file']}: {what}, opset {r['opset']}, "
+        f"{r['bytes'] / 1e6:.1f} MB, inputs {', '.join(r['inputs'])} at {r['size'][0]}x{r['size'][1]}",
+        f"ONNX Runtime fp32 vs PyTorch eager on {v['frames']} {v['split']} frames: max |Δlogit| "
+        f"{f32['max_abs_diff']:.2g} (logits up to {f32['max_abs_logit']:.3g}), argmax agreement "
+        f"{100 * f32['argmax_agreement']:.3f} %",
+    ]
+    if "int8" in v:
+        i8 = v["int8"]
+        lines.append(
+            f"int8 vs PyTorch eager fp32: argmax agreement {_pct(i8['argmax_agreement'])} %, mIoU "
+            f"{_pct(i8['miou_eager'])} → {_pct(i8['miou_onnx'])} ({i8['miou_delta_points']:+.2f} points); goal "
+            f"≥ {100 * INT8_GOAL['agreement']:.0f} % and ±{INT8_GOAL['miou_points']}: "
+            + ("met" if i8["meets_goal"] else "NOT met")
+        )
+    if r["latency"]:
+        lat = r["latency"]
+        cells = [
+            f"{name} {row['median_ms']:.2f} ms ({row['speedup_vs_torch_eager']:.2f}x)"
+            for name, row in lat["rows"].items()
+        ]
+        lines.append(
+            f"latency, batch 1, {lat['threads']} thread(s), median of {lat['runs']}: " + ", ".join(cells)
+        )
+    hw = r["hardware"]
+    vnni = "VNNI" if hw["vnni"] else "no VNNI: int8 runs on AVX2-class kernels"
+    lines.append(f"CPU: {hw['cpu']} [{' '.join(hw['cpu_flags']) or 'no relevant flags'}] ({vnni})")
+    return "\n".join(lines)
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    record = export_run(
+        args.run, args.out, fmt=args.format, precision=args.precision, frames=args.frames, split=args.split,
+        data_root=args.data, checkpoint=args.checkpoint, calib_frames=args.calib_frames, runs=args.runs,
+        threads=args.threads,
+    )  # fmt: skip
+    print(format_record(record))
+    print(f"wrote {args.out} and {sidecar(args.out)}")
+    return 0
+
+
+def register(commands: Any) -> None:
+    p = commands.add(
+        "export", _cmd_export, "export a run's inference network to ONNX, validated in ONNX Runtime"
+    )
+    p.add_argument("run", type=Path, help="run folder (holds config.yaml and checkpoints/)")
+    # Formats and precisions are checked by export_run: a bad one is one line, like every error.
+    p.add_argument("--format", default="onnx", help="export format (supported: onnx)")
+    p.add_argument("--precision", default="fp32", help="fp32 | int8 (static, calibrated on training frames)")
+    p.add_argument(
+        "--out", type=Path, required=True, help="file to write, e.g. luseg.onnx (+ luseg.onnx.json)"
+    )
+    p.add_argument("--frames", type=int, default=8, help="frames of --split to validate on (default 8)")
+    p.add_argument("--split", default="test", help="split the validation frames come from (default: test)")
+    p.add_argument(
+        "--calib-frames", type=int, default=32, help="int8: training frames to calibrate on (default 32)"
+    )
+    p.add_argument("--data", default=None, help="dataset root, if it moved since training")
+    p.add_argument("--checkpoint", choices=("best", "last"), default="best")
+    p.add_argument("--runs", type=int, default=20, help="timed runs per latency (default 20; 0: no timing)")
+    p.add_argument(
+        "--threads", type=int, default=None, help="threads for torch and ONNX Runtime (default: torch's)"
+    )

@@ -1,0 +1,66 @@
+"""Tables I–V from a runs folder: each table's builder, a clear placeholder where runs are missing,
+and the published block under every table."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from luseg.report.ablation import ablation_table
+from luseg.report.bench_rows import bench_files, load_bench
+from luseg.report.collect import Collection
+from luseg.report.contents import ABLATION_METRICS, METRICS, TABLES, TITLES
+from luseg.report.metric_table import metric_table
+from luseg.report.per_scene import per_scene_table
+from luseg.report.published import published_block
+from luseg.report.runtime import runtime_table
+from luseg.report.table import Table
+
+
+def build_tables(
+    runs: str | Path,
+    out: str | Path,
+    profile: str | None = None,
+    timestamp: str | None = None,
+    bench: Sequence[Path] = (),
+) -> tuple[dict[str, Table], Collection]:
+    """Tables I–V (name -> Table, in TABLES order) and the runs they were built from."""
+    runs, out = Path(runs), Path(out)
+    collection = Collection(runs, profile)
+    files = bench_files(runs, out, collection.profile, bench)
+    bench_rows = load_bench(files)
+    tables = {
+        "main": metric_table("main", collection, timestamp) or _no_runs("main", collection.profile),
+        "per_scene": per_scene_table(collection, timestamp) or _no_runs("per_scene", collection.profile),
+        "npo": metric_table("npo", collection, timestamp) or _no_npo(collection.profile),
+        "ablation": ablation_table(collection, bench_rows, timestamp)
+        or _no_runs("ablation", collection.profile),
+        "runtime": runtime_table(collection.profile, bench_rows, files, timestamp),
+    }
+    for name, table in tables.items():
+        metrics = ABLATION_METRICS if name == "ablation" else METRICS
+        table.published = published_block(name, table.methods, metrics)
+    return {name: tables[name] for name in TABLES}, collection
+
+
+def _placeholder(name: str, title: str, profile: str, text: str) -> Table:
+    return Table.of(name, title, [f"- Profile: {profile}"], ["method"], [], empty_text=text)
+
+
+def _no_runs(name: str, profile: str) -> Table:
+    sweep = "main" if name == "per_scene" else name
+    text = (
+        f"No finished runs for this table yet: run `luseg sweep experiments/sweeps/{sweep}.yaml --profile "
+        f"{profile}` and rebuild the report."
+    )
+    return _placeholder(name, TITLES[name], profile, text)
+
+
+def _no_npo(profile: str) -> Table:
+    text = (
+        "No NPO runs exist yet. NPO cannot be downloaded from the project's machines; with a copy of the release "
+        "(layout: left/, depth/, labels/, train.txt, validation.txt, test.txt; DESIGN §3.1) run\n\n"
+        f"    luseg sweep experiments/sweeps/npo.yaml --profile {profile} --npo-root /path/to/NPO\n\n"
+        "and rebuild this report (`luseg report`)."
+    )
+    return _placeholder("npo", TITLES["npo"], profile, text)

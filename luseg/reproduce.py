@@ -1,0 +1,112 @@
+"""The main job: `luseg reproduce` (what `nox -s reproduce_tables` runs) — data, sweeps, tables.
+
+1. Generate every simulated dataset the sweeps need and that is missing (the simulator's arguments that
+   the dataset YAML gives for the profile; `luseg.experiment.datasets.generate`).
+2. Train and evaluate every run of the sweeps (as `luseg sweep`: skips finished runs, resumes started
+   ones, goes on past a failed run and fails at the end). With `--jobs N` (default on a CPU: one job per
+   core), N one-thread worker processes train side by side (`luseg.experiment.parallel`); the run-folder
+   locks keep each run to one worker. The benchmark (`runtime` sweep) then runs alone, so its timings
+   see a quiet machine.
+3. Rebuild Tables I–V and the figures from the run artefacts (`luseg report`).
+
+Rerunning after an interruption continues where it stopped. The default profile is `cpu`; the tables go
+to `reports/` for `cpu` (the committed ones) and to `reports/<profile>/` for the others, so a smoke run
+never overwrites the committed tables.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from luseg.config import EXPERIMENTS
+from luseg.errors import LusegError
+from luseg.experiment.datasets import generate, simulate_hint
+from luseg.experiment.execute import run_plan
+from luseg.experiment.parallel import run_workers
+from luseg.experiment.plan import build_plan
+from luseg.report.cli import write_report
+
+SWEEPS = ("main", "per_scene", "ablation", "runtime")
+
+
+def sweep_files(npo_root: str | None, experiments: Path = EXPERIMENTS) -> list[Path]:
+    names = (*SWEEPS, "npo") if npo_root else SWEEPS
+    return [experiments / "sweeps" / f"{name}.yaml" for name in names]
+
+
+def default_reports(profile: str) -> Path:
+    return Path("reports") if profile == "cpu" else Path("reports") / profile
+
+
+def reproduce(
+    profile: str = "cpu",
+    *,
+    runs_root: Path = Path("runs"),
+    reports: Path | None = None,
+    npo_root: str | None = None,
+    device: str | None = None,
+    experiments: Path = EXPERIMENTS,
+    jobs: int | None = None,
+) -> int:
+    """Run the whole pipeline for `profile`; returns the exit code (non-zero if any run failed)."""
+    start = time.perf_counter()
+    reports = reports or default_reports(profile)
+    sweeps = sweep_files(npo_root, experiments)
+    plan = build_plan(sweeps, profile, npo_root=npo_root, experiments=experiments)
+    missing = plan.missing_simulated()
+    for ds, root in missing:
+        print(f"[reproduce] {simulate_hint(ds, profile, root)}", flush=True)
+        summary = generate(ds, profile, root)
+        print(f"[reproduce] wrote {summary.get('frames')} frames to {root}", flush=True)
+    if missing:  # planned again: the manifests record what the simulator wrote
+        plan = build_plan(sweeps, profile, npo_root=npo_root, experiments=experiments)
+    jobs = default_jobs(device) if jobs is None else jobs
+    code = 0
+    if jobs > 1:
+        print(f"[reproduce] luseg sweep ({profile}) into {runs_root}: {jobs} shards in parallel", flush=True)
+        code = run_workers(plan, jobs, runs_root=runs_root, device=device, experiments=experiments)
+    print(f"[reproduce] luseg sweep ({profile}) into {runs_root}", flush=True)
+    code = run_plan(plan, runs_root=runs_root, device=device, experiments=experiments) or code
+    print(f"[reproduce] luseg report --runs {runs_root} --out {reports} --profile {profile}", flush=True)
+    for path in write_report(runs_root, reports, profile):
+        print(f"wrote {path}")
+    minutes = (time.perf_counter() - start) / 60
+    print(f"[reproduce] profile {profile} finished in {minutes:.1f} min (exit code {code})", flush=True)
+    return code
+
+
+def default_jobs(device: str | None) -> int:
+    """One worker per core on a CPU (at most 4: beyond that one process per run wastes memory), else 1."""
+    import torch
+
+    on_gpu = (device or "").startswith("cuda") or (device is None and torch.cuda.is_available())
+    return 1 if on_gpu else max(1, min(4, len(os.sched_getaffinity(0))))
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--profile", default="cpu", help="smoke | cpu | paper (default: cpu)")
+    p.add_argument("--runs-root", type=Path, default=Path("runs"), help="runs folder (default: runs)")
+    p.add_argument("--reports", type=Path, default=None, help="tables folder (default: reports[/<profile>])")
+    p.add_argument("--npo-root", default=None, help="NPO dataset root: adds Table III")
+    p.add_argument("--device", default=None, help="cpu, cuda (default: a GPU if there is one)")
+    p.add_argument(
+        "--jobs", type=int, default=None,
+        help="training shards run side by side, one thread each (default: one per core on a CPU, 1 on a GPU)",
+    )  # fmt: skip
+
+
+def _cmd(args: argparse.Namespace) -> int:
+    if args.jobs is not None and args.jobs < 1:
+        raise LusegError(f"--jobs: expected an integer >= 1, got {args.jobs}")
+    return reproduce(
+        args.profile, runs_root=args.runs_root, reports=args.reports, npo_root=args.npo_root,
+        device=args.device, jobs=args.jobs,
+    )  # fmt: skip
+
+
+def register(commands: Any) -> None:
+    add_arguments(commands.add("reproduce", _cmd, "generate data, run the sweeps, rebuild Tables I-V"))
