@@ -1,4 +1,4 @@
-"""`luseg export RUN --format onnx` (luseg/interop/onnx_export.py, onnx_quant.py, ort_runtime.py; issue 14 item 2).
+"""`luseg export RUN --format onnx` (luseg/interop/onnx_export.py, onnx_quant.py, luseg/inference/onnx.py; issue 14 item 2).
 
 Each model of the main table, at a small size with every weight and BN statistic randomised, is saved
 as a run folder over a toy LunarSeg dataset; the export must run in ONNX Runtime and give eager's
@@ -25,9 +25,9 @@ from luseg.atomic import atomic_torch_save  # noqa: E402
 from luseg.cli import main  # noqa: E402
 from luseg.config import resolve  # noqa: E402
 from luseg.evaluation.evaluate import inference_config  # noqa: E402
+from luseg.inference.onnx import run_logits, session  # noqa: E402
 from luseg.interop import onnx_export  # noqa: E402
 from luseg.interop.onnx_export import export_run, sidecar  # noqa: E402
-from luseg.interop.ort_runtime import ort_latency, run_logits, session  # noqa: E402
 from luseg.models.registry import build_model, register_model  # noqa: E402
 from luseg.runs import Run, read_json  # noqa: E402
 from luseg.training.ddp_check import write_toy_dataset  # noqa: E402
@@ -167,9 +167,6 @@ def test_int8_export_is_calibrated_agrees_and_is_timed(toy, tmp_path, capsys):
     assert all(len(r["latencies_ms"]) == 2 and r["median_ms"] > 0 for r in rows.values())
     assert record["hardware"]["cpu_flags"] == onnx_export.cpu_features()
     assert record["quantization"]["reduce_range"] == (not record["hardware"]["vnni"])
-    # The programmatic timing `luseg bench` calls: the model's own input size, a chosen batch.
-    lat = ort_latency(out, batch=2, runs=2, warmup=1, threads=1)
-    assert lat["inputs"]["rgb"] == [2, 3, *SIZE] and len(lat["latencies_ms"]) == 2
 
 
 def test_refusals_are_one_line_and_leave_no_file(toy, tmp_path, capsys, monkeypatch):

@@ -14,8 +14,11 @@ any form (what `luseg bench` times).
 from __future__ import annotations
 
 import contextlib
+import tempfile
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass
+from functools import partial
+from pathlib import Path
 from typing import Any
 
 import torch
@@ -23,6 +26,7 @@ from torch import Tensor, nn
 
 from luseg.errors import LusegError
 from luseg.inference.fast import CudaGraphModel, make_fast
+from luseg.inference.onnx import OPSET, export_onnx, require, run_logits, session
 
 USES = ("bench", "evaluate", "train")
 
@@ -44,6 +48,7 @@ class Precision:
     compile: bool = False  # inference form + torch.compile
     cuda_graph: bool = False  # inference form replayed as one CUDA graph
     grad_scaler: bool = False  # training: scale the loss (fp16 gradients underflow)
+    onnx: bool = False  # exported to ONNX and run in ONNX Runtime (what a deployment runs; CPU only)
 
 
 CUDA = ("cuda",)
@@ -62,6 +67,8 @@ _TABLE = (
               evaluate=True, fast="auto"),
     Precision("fast_compile", "fast + torch.compile (inductor)", evaluate=True, fast="auto", compile=True),
     Precision("cuda_graphs", "fast replayed as one CUDA graph", devices=CUDA, fast="auto", cuda_graph=True),
+    Precision("onnxruntime", "exported to ONNX (luseg export), run by ONNX Runtime's CPU provider, fp32",
+              devices=("cpu",), onnx=True),
 )
 # fmt: on
 PRECISIONS: dict[str, Precision] = {p.name: p for p in _TABLE}
@@ -148,6 +155,13 @@ def prepared(
     inference form builds the fast path on `batch` and reports what it did (`fast`, `channels_last`).
     Everything done to `model` and to the CUDA flags is undone on exit."""
     p = precision if isinstance(precision, Precision) else lookup(precision, device=device)
+    if p.onnx:
+        with tempfile.TemporaryDirectory(prefix="luseg-bench-") as tmp:
+            path = Path(tmp) / "model.onnx"
+            export_onnx(model, tuple(batch["rgb"].shape[-2:]), path)
+            facts = {"onnxruntime": require("onnxruntime").__version__, "opset": OPSET}
+            yield partial(run_logits, session(path)), batch, facts
+        return
     with cuda_flags(p, device):
         if p.fast is not None:
             fast = make_fast(model, batch, dtype=p.fast, compile=p.compile)

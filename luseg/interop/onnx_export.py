@@ -1,18 +1,9 @@
 """`luseg export RUN --format onnx`: a run's inference network as an ONNX model, checked in ONNX Runtime (issue 14).
 
-What is exported: `InferenceNetwork(model)`, the run's model in eval mode taking the two batch tensors
-`rgb` [B,3,H,W] and `depth` [B,1,H,W] and returning `logits` [B,3,H,W] only. It is built from the
-checkpoint with the test-time config (`inference_config`), so a LuSeg Stage II exports without its
-Stage I teacher (which is not even in the module tree, DESIGN §3.5) and auxiliary outputs (the CDFM
-features) are not computed. H, W are fixed to the run's `data.size`; the batch axis is dynamic. A model
-that ignores an input (luseg_rgb: depth) has no such input in the file; `ort_runtime.feeds` copes.
-
-Exporter: `torch.onnx.export(..., dynamo=False)` (the TorchScript tracer), opset 18. Measured with
-torch 2.13 on the five models of the main table at smoke size: the tracer exports all five in 3-18 s
-each once CLFT's antialiased bicubic position-embedding resize has a symbolic (`_bicubic_aa` below:
-ONNX Resize-18 cubic with antialias; a = -0.5 and exclude_outside, as torch's antialias kernel); the
-torch.export (dynamo) exporter also exports all five with the same agreement, but needs `onnxscript`
-and took 16-100 s per model on the same 2-core machine, too slow for the test suite's budget.
+What is exported: the run's inference network (`luseg.inference.onnx.export_onnx`: rgb and depth in,
+logits out, the batch axis dynamic), built from the checkpoint with the test-time config
+(`inference_config`), so a LuSeg Stage II exports without its Stage I teacher. H, W are the run's
+`data.size`. The exporter and why it was chosen: `luseg/inference/onnx.py`.
 
 Always validated before the file appears: ONNX Runtime (CPU execution provider) against PyTorch eager
 fp32 on `frames` frames of the run's `split` (evenly spaced), reporting the largest |Δlogit|, the
@@ -34,8 +25,8 @@ import platform
 import shutil
 import tempfile
 import time
-import warnings
 from collections.abc import Iterator, Mapping, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -45,86 +36,22 @@ from torch import Tensor, nn
 from torch.utils.data import Subset
 
 from luseg.atomic import write_with
+from luseg.benchmark.bench import torch_threads
+from luseg.benchmark.measure import latency_stats, time_forward
 from luseg.benchmark.parity import parity
 from luseg.config import merge
 from luseg.data import build_dataset, make_loader
 from luseg.errors import LusegError
 from luseg.hardware import cpu_features, cpu_name
+from luseg.inference.onnx import INPUTS, OPSET, export_onnx, require, run_logits, session
 from luseg.interop.onnx_quant import has_vnni, quantize_int8
-from luseg.interop.ort_runtime import latency_stats, ort_latency, require, run_logits, session, time_calls
 from luseg.runs import Run, model_label, run_id, write_json
 
 SCHEMA = "luseg.onnx/1"
 FORMATS = ("onnx",)
 PRECISIONS = ("fp32", "int8")
-OPSET = 18  # Resize's antialias attribute (CLFT's position-embedding resample) needs opset 18
 FP32_MIN_AGREEMENT = 0.999  # below this the export fails (issue 14 item 2)
 INT8_GOAL = {"agreement": 0.99, "miou_points": 0.5}  # reported, not enforced (issue 14 item 1)
-INPUTS = ("rgb", "depth")
-
-
-class InferenceNetwork(nn.Module):
-    """rgb [B,3,H,W], depth [B,1,H,W] → logits [B,C,H,W]: the wrapped model's eval forward, logits only."""
-
-    def __init__(self, model: nn.Module) -> None:
-        super().__init__()
-        self.model = model
-
-    def forward(self, rgb: Tensor, depth: Tensor) -> Tensor:
-        return self.model({"rgb": rgb, "depth": depth})["logits"]
-
-
-# --- the exporter ------------------------------------------------------------------------------------
-
-
-def _bicubic_aa(g, x, output_size, align_corners, scales_h=None, scales_w=None):
-    """aten::_upsample_bicubic2d_aa (F.interpolate bicubic, antialias=True) as ONNX Resize-18."""
-    from torch.onnx.symbolic_helper import _maybe_get_const
-
-    def ints(values: list[int]):
-        return g.op("Constant", value_t=torch.tensor(values, dtype=torch.int64))
-
-    # Shape → Slice rather than Shape(start, end): the tracer's constant folding drops start/end.
-    batch_channels = g.op("Slice", g.op("Shape", x), ints([0]), ints([2]), ints([0]))
-    sizes = g.op("Concat", batch_channels, g.op("Cast", output_size, to_i=7), axis_i=0)  # 7 = INT64
-    empty = g.op("Constant", value_t=torch.tensor([], dtype=torch.float32))
-    corners = bool(_maybe_get_const(align_corners, "b"))
-    return g.op(
-        "Resize", x, empty, empty, sizes, mode_s="cubic", antialias_i=1, cubic_coeff_a_f=-0.5,
-        exclude_outside_i=1, coordinate_transformation_mode_s="align_corners" if corners else "half_pixel",
-    )  # fmt: skip
-
-
-_symbolics_registered = False
-
-
-def _register_symbolics() -> None:
-    global _symbolics_registered
-    if not _symbolics_registered:
-        torch.onnx.register_custom_op_symbolic("aten::_upsample_bicubic2d_aa", _bicubic_aa, OPSET)
-        _symbolics_registered = True
-
-
-def export_onnx(model: nn.Module, size: tuple[int, int], path: str | Path, opset: int = OPSET) -> list[str]:
-    """Write the ONNX model of `model`'s inference network at H, W = `size` (dynamic batch) to `path`;
-    returns the names of the inputs the file has."""
-    onnx = require("onnx")
-    _register_symbolics()
-    # eval() on the wrapper: the exporter puts the wrapper back in its own mode afterwards.
-    net = InferenceNetwork(model).eval()
-    h, w = size
-    example = (torch.rand(2, 3, h, w), torch.rand(2, 1, h, w))  # batch 2: no size-1 specialisation
-    dynamic = {name: {0: "batch"} for name in (*INPUTS, "logits")}
-    with warnings.catch_warnings(), torch.no_grad():
-        # The tracer warns on every shape check it freezes (H, W are fixed on purpose) and that it
-        # is the legacy exporter (chosen on purpose, module docstring).
-        warnings.simplefilter("ignore", torch.jit.TracerWarning)
-        warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(
-            net, example, str(path), dynamo=False, opset_version=opset, input_names=list(INPUTS),
-            output_names=["logits"], dynamic_axes=dynamic, do_constant_folding=True,
-        )  # fmt: skip
-    return [i.name for i in onnx.load(str(path), load_external_data=False).graph.input]
 
 
 # --- frames and the comparison ----------------------------------------------------------------------
@@ -187,16 +114,6 @@ def meets_int8_goal(result: Mapping[str, Any]) -> bool:
 # --- latency -----------------------------------------------------------------------------------------
 
 
-@contextlib.contextmanager
-def torch_threads(n: int | None) -> Iterator[int]:
-    before = torch.get_num_threads()
-    torch.set_num_threads(int(n or before))
-    try:
-        yield torch.get_num_threads()
-    finally:
-        torch.set_num_threads(before)
-
-
 def latencies(
     model: nn.Module,
     size: tuple[int, int],
@@ -209,9 +126,12 @@ def latencies(
     """Batch-1 latency of torch eager fp32 and of each ONNX model (`{"ort_fp32": path, ...}`), at equal threads."""
     h, w = size
     x = {"rgb": torch.rand(1, 3, h, w), "depth": torch.rand(1, 1, h, w)}
-    with torch_threads(threads) as n, torch.no_grad():
-        rows = {"torch_eager_fp32": latency_stats(time_calls(lambda: model(x), runs, warmup), 1)}
-    rows.update({name: ort_latency(path, 1, runs, warmup, n) for name, path in onnx_paths.items()})
+    cpu = torch.device("cpu")
+    with torch_threads(threads):
+        n = torch.get_num_threads()
+        forms = {"torch_eager_fp32": model}
+        forms.update({name: partial(run_logits, session(path, n)) for name, path in onnx_paths.items()})
+        rows = {name: latency_stats(time_forward(fn, x, runs, warmup, cpu), 1) for name, fn in forms.items()}
     base = rows["torch_eager_fp32"]["median_ms"]
     for row in rows.values():
         row["speedup_vs_torch_eager"] = base / row["median_ms"]
@@ -280,7 +200,8 @@ def export_run(
     calib = load_frames(cfg, "train", calib_frames, data_root, 1) if precision == "int8" else []
     reference = eager_logits(model, test)
 
-    with temporary_paths(out, 2) as (fp32_path, int8_path), torch_threads(threads) as n:
+    with temporary_paths(out, 2) as (fp32_path, int8_path), torch_threads(threads):
+        n = torch.get_num_threads()
         inputs = export_onnx(model, size, fp32_path)
         checks = {"fp32": compare(session(fp32_path, n), test, reference)}
         agreement = checks["fp32"]["argmax_agreement"]

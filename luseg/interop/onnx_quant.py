@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from luseg.hardware import cpu_features
-from luseg.interop.ort_runtime import feeds, require, session
+from luseg.inference.onnx import feeds, require, session
 
 VNNI_FLAGS = ("avx512_vnni", "avx_vnni")
 

@@ -71,7 +71,9 @@ class BenchRow:
             for key in ("device_name", "name", "gpu", "cpu", "processor"):
                 if hw.get(key):
                     flags = hw.get("cpu_flags") if key == "cpu" else None
-                    return str(hw[key]) + (f" [{' '.join(flags) or 'no AVX2'}]" if flags is not None else "")
+                    arch = f" ({hw['cpu_microarch']})" if key == "cpu" and hw.get("cpu_microarch") else ""
+                    tags = f" [{' '.join(flags) or 'no AVX2'}]" if flags is not None else ""
+                    return str(hw[key]) + arch + tags
             return ", ".join(f"{k} {v}" for k, v in sorted(hw.items()) if isinstance(v, str | int | float))
         return str(hw or self.row.get("device_name") or "not recorded")
 

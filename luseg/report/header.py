@@ -107,7 +107,10 @@ def hardware_line(envs: Iterable[Mapping[str, Any]]) -> str:
     for env in envs:
         if not env:
             continue
-        text = f"{env.get('device_name') or 'unknown'} ({env.get('device') or '?'}"
+        arch = (env.get("hardware") or {}).get("cpu_microarch") if env.get("device") == "cpu" else None
+        text = (
+            f"{env.get('device_name') or 'unknown'}{f' ({arch})' if arch else ''} ({env.get('device') or '?'}"
+        )
         if env.get("threads") is not None:
             text += f", {env['threads']} threads"
         if env.get("cpu_count") is not None:
