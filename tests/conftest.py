@@ -154,3 +154,17 @@ def assert_refused(capsys, base: list[str], cases: list[tuple[list[str], str]]) 
         assert main([*base, *args]) == 2
         err = capsys.readouterr().err
         assert message in err and err.count("\n") == 1, (args, err)
+
+
+@pytest.fixture(autouse=True)
+def torch_fast_form(request, monkeypatch):
+    """Tests see the torch fast path (bf16 where native, else fp32) on every CPU, so a VNNI machine
+    (where `fast` picks ONNX Runtime int8) runs the same tests; tests of the choice itself are marked
+    `real_cpu_form`, and the ones that need int8 patch it themselves."""
+    if request.node.get_closest_marker("real_cpu_form"):
+        return
+    from luseg.hardware import native_bf16
+    from luseg.inference import ort_form
+
+    form = ("bf16", "native bf16 (tests)") if native_bf16("cpu") else ("fp32", "torch fast path (tests)")
+    monkeypatch.setattr(ort_form, "best_cpu_form", lambda: form)

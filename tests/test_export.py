@@ -1,4 +1,4 @@
-"""`luseg export RUN --format onnx` (luseg/interop/onnx_export.py, onnx_quant.py, luseg/inference/onnx.py; issue 14 item 2).
+"""`luseg export RUN --format onnx` (luseg/interop/onnx_export.py; luseg/inference/onnx.py, onnx_int8.py; issue 14 item 2).
 
 Each model of the main table, at a small size with every weight and BN statistic randomised, is saved
 as a run folder over a toy LunarSeg dataset; the export must run in ONNX Runtime and give eager's

@@ -28,7 +28,10 @@ class Tiny(nn.Module):
 def test_each_use_offers_the_names_it_always_did():
     assert names("bench") == (
         "fp32", "fp32_cl", "tf32", "bf16", "fast_fp32", "fast", "fast_compile", "cuda_graphs",
+        "onnxruntime", "onnxruntime_int8",  # issue 14: what a deployment runs (CPU only)
     )  # fmt: skip
+    assert names("bench", device="cpu")[-2:] == ("onnxruntime", "onnxruntime_int8")
+    assert "onnxruntime" not in names("bench", device="cuda")
     assert names("evaluate") == EVALUATE_CHOICES == ("fp32", "bf16", "fp16", "fast", "fast_compile")
     assert names("train") == ("fp32", "bf16", "amp")
     assert names("train", device="cpu") == ("fp32", "bf16")

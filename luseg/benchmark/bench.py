@@ -216,6 +216,11 @@ def _bench_model(
             "peak_mem_mb": mem.peak_mb,
             "peak_mem_kind": mem.kind,
             "fast": extra.get("fast"),
+            **{
+                k: extra[k]
+                for k in ("fast_form", "fast_form_why", "onnxruntime", "opset", "int8")
+                if k in extra
+            },
             "hardware": measured_on(device),
             "date": timestamp(),
             "load_avg_1m": [load_before, os.getloadavg()[0]],
@@ -236,6 +241,10 @@ def _progress_line(row: Mapping[str, Any]) -> str:
         )
         note += f", compiled in {fast['compile_s']:.0f} s" if fast.get("compiled") else ""
         note += "]"
+    if row.get("fast_form"):
+        note += f"  [{row['fast_form']}: {row['fast_form_why']}]"
+    if row.get("onnxruntime"):
+        note += f"  [ONNX Runtime {row['onnxruntime']}{', int8 QDQ' if row.get('int8') else ''}]"
     return (
         f"  {row['model']} {row['precision']}: median {row['median_ms']:.1f} ms, p90 {row['p90_ms']:.1f} ms, "
         f"{row['throughput_img_s']:.2f} img/s, peak {row['peak_mem_mb']:.0f} MB{note}"
@@ -316,9 +325,11 @@ def run_bench(
 def _cmd(args: argparse.Namespace) -> int:
     if args.parity:
         with torch_threads(args.threads):
+            forms = [n for n in args.precision.split(",") if n.strip() and n.strip() != "fp32"]
             result = run_parity(
-                args.parity, args.split, args.checkpoint, args.device, args.batch, args.limit, args.data_root
-            )
+                args.parity, args.split, args.checkpoint, args.device, args.batch, args.limit, args.data_root,
+                precision=(forms or ["fast"])[-1].strip(),
+            )  # fmt: skip
         print(format_parity(result))
         if args.json:
             write_json(args.json, result)

@@ -8,12 +8,12 @@ applies it to fp32 eager and `make_fast` on every image of a run's split and che
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor
+from torch.utils.data import Subset
 
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.benchmark.measure import measured_on, timestamp
@@ -21,11 +21,13 @@ from luseg.data import build_dataset, make_loader
 from luseg.distributed import pick_device
 from luseg.errors import LusegError
 from luseg.evaluation.evaluate import load_run_model
-from luseg.inference.fast import make_fast
+from luseg.inference import ort_form
+from luseg.inference.precision import lookup, prepared
 from luseg.metrics import ConfusionMatrix
 from luseg.runs import Run
 
 PARITY_TARGETS = {"same_class": 0.995, "miou_delta_points": 0.2}  # issue 7 item 2
+INT8_PARITY_TARGETS = {"same_class": 0.99, "miou_delta_points": 0.5}  # issue 14 item 1: int8 forms
 
 
 def parity(
@@ -80,6 +82,14 @@ def parity(
     return out
 
 
+def _calibration_frames(data_cfg: Mapping[str, Any], n: int) -> list[dict[str, Any]]:
+    """`n` evenly spaced training frames, one per batch: the int8 forms' activation ranges (never test frames)."""
+    train = build_dataset(data_cfg, "train", train=False)
+    k = min(n, len(train))
+    picks = sorted({round(i * (len(train) - 1) / max(k - 1, 1)) for i in range(k)})
+    return list(make_loader(Subset(train, picks), 1, train=False, seed=0))
+
+
 def run_parity(
     run_dir: str | Path,
     split: str = "test",
@@ -88,38 +98,41 @@ def run_parity(
     batch_size: int | None = None,
     limit: int | None = None,
     data_root: str | None = None,
+    precision: str = "fast",
+    calibration_frames: int = 16,
 ) -> dict[str, Any]:
-    """fp32 eager vs `fast` on every image of a trained run's `split` (`parity`)."""
+    """fp32 eager vs `precision` (as `luseg bench` builds it) on every image of a trained run's `split`."""
     dev = pick_device(device)
     run = Run(run_dir)
     model, cfg, _ = load_run_model(run, checkpoint, dev)
     model.eval()
-    data_cfg = dict(cfg["data"])
-    if limit is not None:
-        data_cfg["limit"] = limit
-    if data_root is not None:
-        data_cfg["root"] = data_root
+    data_cfg = {**cfg["data"], **({"limit": limit} if limit is not None else {})}
+    data_cfg.update({"root": data_root} if data_root is not None else {})
     dataset = build_dataset(data_cfg, split, train=False)
     bs = batch_size or int((cfg.get("eval") or {}).get("batch_size") or 1)
     loader = make_loader(dataset, bs, train=False, seed=0)
-    fast = make_fast(model, next(iter(loader)))
+    form = lookup(precision, "bench", device=dev)
+    int8 = form.int8 or (form.fast == "auto" and not form.compile and ort_form.best_cpu_form()[0] == "int8")
+    calibration = _calibration_frames({**data_cfg, "limit": None}, calibration_frames) if int8 else ()
 
     def reference(batch: Mapping[str, Any]) -> Mapping[str, Tensor]:
-        inputs = {k: v.to(dev) for k, v in batch.items() if isinstance(v, Tensor)}
-        return model(inputs)
+        return model({k: v.to(dev) for k, v in batch.items() if isinstance(v, Tensor)})
 
-    result = parity(reference, fast, loader)
-    same_ok = result["same_class"] >= PARITY_TARGETS["same_class"]
-    miou_ok = abs(result.get("miou_delta", float("nan"))) <= PARITY_TARGETS["miou_delta_points"]
+    with prepared(form, model, next(iter(loader)), dev, calibration) as (fast, _, facts):
+        result = parity(reference, fast, loader)
+    targets = INT8_PARITY_TARGETS if int8 else PARITY_TARGETS
+    same_ok = result["same_class"] >= targets["same_class"]
+    miou_ok = abs(result.get("miou_delta", float("nan"))) <= targets["miou_delta_points"]
     return {
         "run": str(run.path),
         "split": split,
         "checkpoint": checkpoint,
+        "precision": precision,
         "images": len(dataset),
         **result,
-        "targets": PARITY_TARGETS,
+        "targets": targets,
         "targets_met": bool(same_ok and miou_ok),
-        "fast": asdict(fast.report),
+        **facts,
         "hardware": measured_on(dev),
         "date": timestamp(),
     }
@@ -132,9 +145,19 @@ def format_parity(r: Mapping[str, Any]) -> str:
             f"; mIoU fp32 {100 * r['miou_reference']:.2f}, fast {100 * r['miou_fast']:.2f} "
             f"(delta {r['miou_delta']:+.2f} points)"
         )
-    line += f"; targets (>= 99.5 %, |delta| <= 0.2): {'met' if r['targets_met'] else 'NOT met'}"
-    fast = r["fast"]
-    forms = f", inference form of {', '.join(fast['inference_forms'])}" if fast.get("inference_forms") else ""
-    return (
-        line + f"\nfast path: {fast['folded']} BN folded, {fast['norms_left']} left, {fast['dtype']}{forms}"
-    )
+    goal = r["targets"]
+    line += f"; targets (>= {100 * goal['same_class']:g} %, |delta| <= {goal['miou_delta_points']:g}): "
+    line += "met" if r["targets_met"] else "NOT met"
+    if r.get("fast_form"):
+        line += f"\nfast form: {r['fast_form']} ({r['fast_form_why']})"
+    if r.get("onnxruntime"):
+        line += f"\nONNX Runtime {r['onnxruntime']}" + (
+            ", int8 QDQ calibrated on training frames" if r.get("int8") else ""
+        )
+    fast = r.get("fast")
+    if fast:
+        forms = (
+            f", inference form of {', '.join(fast['inference_forms'])}" if fast.get("inference_forms") else ""
+        )
+        line += f"\nfast path: {fast['folded']} BN folded, {fast['norms_left']} left, {fast['dtype']}{forms}"
+    return line

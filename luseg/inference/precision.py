@@ -14,19 +14,16 @@ any form (what `luseg bench` times).
 from __future__ import annotations
 
 import contextlib
-import tempfile
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from functools import partial
-from pathlib import Path
 from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from luseg.errors import LusegError
+from luseg.inference import ort_form as ort
 from luseg.inference.fast import CudaGraphModel, make_fast
-from luseg.inference.onnx import OPSET, export_onnx, require, run_logits, session
 
 USES = ("bench", "evaluate", "train")
 
@@ -49,6 +46,7 @@ class Precision:
     cuda_graph: bool = False  # inference form replayed as one CUDA graph
     grad_scaler: bool = False  # training: scale the loss (fp16 gradients underflow)
     onnx: bool = False  # exported to ONNX and run in ONNX Runtime (what a deployment runs; CPU only)
+    int8: bool = False  # ONNX Runtime static int8 (QDQ), calibrated on the frames given
 
 
 CUDA = ("cuda",)
@@ -69,6 +67,8 @@ _TABLE = (
     Precision("cuda_graphs", "fast replayed as one CUDA graph", devices=CUDA, fast="auto", cuda_graph=True),
     Precision("onnxruntime", "exported to ONNX (luseg export), run by ONNX Runtime's CPU provider, fp32",
               devices=("cpu",), onnx=True),
+    Precision("onnxruntime_int8", "onnxruntime with static int8 (QDQ) calibrated on the timed batch",
+              devices=("cpu",), onnx=True, int8=True),
 )
 # fmt: on
 PRECISIONS: dict[str, Precision] = {p.name: p for p in _TABLE}
@@ -147,26 +147,39 @@ Forward = Callable[[Mapping[str, Any]], Any]
 
 @contextlib.contextmanager
 def prepared(
-    precision: str | Precision, model: nn.Module, batch: dict[str, Tensor], device: torch.device
+    precision: str | Precision,
+    model: nn.Module,
+    batch: dict[str, Tensor],
+    device: torch.device,
+    calibration: Sequence[Mapping[str, Any]] = (),
 ) -> Iterator[tuple[Forward, dict[str, Tensor], dict[str, Any]]]:
     """(forward function, `batch` prepared for it, facts for a bench row) of `model` in `precision`.
 
     Eager forms run `model` itself (moved to channels_last for the block where the form says so); an
     inference form builds the fast path on `batch` and reports what it did (`fast`, `channels_last`).
+    `fast` on a CPU takes the form `ort_form.best_cpu_form()` picks (bf16 / int8 / fp32) and says which
+    (`fast_form`, `fast_form_why`); the ONNX Runtime forms calibrate int8 on `calibration` (training
+    frames), or on `batch` itself when none are given (enough for timing, not for parity).
     Everything done to `model` and to the CUDA flags is undone on exit."""
     p = precision if isinstance(precision, Precision) else lookup(precision, device=device)
-    if p.onnx:
-        with tempfile.TemporaryDirectory(prefix="luseg-bench-") as tmp:
-            path = Path(tmp) / "model.onnx"
-            export_onnx(model, tuple(batch["rgb"].shape[-2:]), path)
-            facts = {"onnxruntime": require("onnxruntime").__version__, "opset": OPSET}
-            yield partial(run_logits, session(path)), batch, facts
+    auto_cpu = p.fast == "auto" and not p.compile and device.type == "cpu"
+    form, why = ort.best_cpu_form() if auto_cpu else (None, None)
+    if p.onnx or form == "int8":  # ONNX Runtime; int8 calibrated on `calibration`, else `batch` (timing only)
+        with ort.ort_form(model, batch, int8=p.int8 or form == "int8", calibration=calibration) as session:
+            yield (
+                session,
+                batch,
+                {**session.facts, **({"fast_form": form, "fast_form_why": why} if form else {})},
+            )
         return
     with cuda_flags(p, device):
         if p.fast is not None:
             fast = make_fast(model, batch, dtype=p.fast, compile=p.compile)
             fn = CudaGraphModel(fast, fast.inputs(batch)) if p.cuda_graph else fast
-            yield fn, fast.inputs(batch), {"fast": asdict(fast.report), "channels_last": fast.channels_last}
+            facts = {"fast": asdict(fast.report), "channels_last": fast.channels_last}
+            if form is not None:
+                facts.update(fast_form=form, fast_form_why=why)
+            yield fn, fast.inputs(batch), facts
             return
         if p.autocast is None:
             fn = model

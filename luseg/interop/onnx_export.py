@@ -10,7 +10,7 @@ fp32 on `frames` frames of the run's `split` (evenly spaced), reporting the larg
 argmax agreement and both mIoUs (`luseg.benchmark.parity.parity`). fp32 must agree on ≥ 99.9 % of the
 pixels, else the command fails with one line and writes nothing (the model goes to a temporary name
 beside `--out` and is written to `--out`, atomically, only after the check). `--precision int8`
-quantizes that fp32 model (`onnx_quant.quantize_int8`, calibrated on training frames; the measured
+quantizes that fp32 model (`luseg.inference.onnx_int8.quantize_int8`, calibrated on training frames; the measured
 choice of its settings is in that module) and reports its agreement against eager fp32 too, with
 issue 14's goal (≥ 99 % of pixels, mIoU within 0.5 points) and whether it is met. Latency (batch 1,
 median) of torch eager fp32, ORT fp32 and ORT int8 is measured on this machine at equal threads. Everything goes to `FILE.onnx.json` beside the model, with the CPU and its flags.
@@ -44,7 +44,7 @@ from luseg.data import build_dataset, make_loader
 from luseg.errors import LusegError
 from luseg.hardware import cpu_features, cpu_name
 from luseg.inference.onnx import INPUTS, OPSET, export_onnx, require, run_logits, session
-from luseg.interop.onnx_quant import has_vnni, quantize_int8
+from luseg.inference.onnx_int8 import has_vnni, quantize_int8
 from luseg.runs import Run, model_label, run_id, write_json
 
 SCHEMA = "luseg.onnx/1"

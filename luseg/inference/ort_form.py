@@ -1,0 +1,73 @@
+"""A model in ONNX Runtime, called like the fast path: batch -> {"logits"} (issue 14 items 1-2).
+
+`ort_form(model, example, int8=..., calibration=...)` exports `model`'s inference network
+(`luseg.inference.onnx`), quantizes it to int8 QDQ when asked (`luseg.inference.onnx_int8`, activation
+ranges from `calibration`, which should be training frames), opens it in ONNX Runtime's CPU provider and
+yields an `OrtModel`. The files live in a temporary folder for the block's duration.
+
+`best_cpu_form()` is the fast path's choice of arithmetic on a CPU, measured, never assumed:
+  bf16  where bf16 matrix work is native (AMX-bf16 / AVX512-bf16): the torch fast path in bf16;
+  int8  where the CPU has VNNI (avx512_vnni / avx_vnni) but no native bf16, and onnxruntime is installed:
+        ONNX Runtime static int8 (u8 activations x s8 weights is what VNNI multiplies natively);
+  fp32  elsewhere: the torch fast path in fp32 (BatchNorm folded, faster memory format).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor, nn
+
+from luseg.hardware import cpu_features, native_bf16
+from luseg.inference.onnx import OPSET, export_onnx, require, run_logits, session
+from luseg.inference.onnx_int8 import VNNI_FLAGS, quantize_int8
+
+
+def best_cpu_form() -> tuple[str, str]:
+    """("bf16" | "int8" | "fp32", why) for this CPU (module docstring)."""
+    if native_bf16("cpu"):
+        return "bf16", "native bf16 on this CPU"
+    vnni = [f for f in cpu_features() if f in VNNI_FLAGS]
+    if vnni and importlib.util.find_spec("onnxruntime") is not None:
+        return "int8", f"{vnni[0]} without native bf16: ONNX Runtime int8"
+    if vnni:
+        return "fp32", f"{vnni[0]} but onnxruntime is not installed (the `onnx` extra)"
+    return "fp32", "no native bf16 and no VNNI on this CPU"
+
+
+class OrtModel:
+    """An ONNX Runtime session called like a model: batch -> {"logits": float32 tensor}."""
+
+    def __init__(self, path: Path, facts: dict[str, Any], threads: int | None = None) -> None:
+        self.session = session(path, threads)
+        self.facts = facts
+
+    def __call__(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        return {"logits": torch.from_numpy(run_logits(self.session, batch))}
+
+
+@contextmanager
+def ort_form(
+    model: nn.Module,
+    example: Mapping[str, Any],
+    *,
+    int8: bool = False,
+    calibration: Sequence[Mapping[str, Any]] = (),
+    threads: int | None = None,
+) -> Iterator[OrtModel]:
+    """`model` exported at `example`'s H, W and opened in ONNX Runtime (int8: calibrated on `calibration`)."""
+    with tempfile.TemporaryDirectory(prefix="luseg-ort-") as tmp:
+        path = Path(tmp) / "model.onnx"
+        export_onnx(model, tuple(example["rgb"].shape[-2:]), path)
+        facts: dict[str, Any] = {"onnxruntime": require("onnxruntime").__version__, "opset": OPSET}
+        if int8:
+            int8_path = Path(tmp) / "model-int8.onnx"
+            facts["int8"] = quantize_int8(path, int8_path, calibration or [example])
+            path = int8_path
+        yield OrtModel(path, facts, threads)
