@@ -168,3 +168,26 @@ def torch_fast_form(request, monkeypatch):
 
     form = ("bf16", "native bf16 (tests)") if native_bf16("cpu") else ("fp32", "torch fast path (tests)")
     monkeypatch.setattr(ort_form, "best_cpu_form", lambda: form)
+
+
+def random_weight_run(tmp_path, n_train: int, n_test: int, size: tuple[int, int] = (64, 64)):
+    """A finished-looking luseg_rgb run folder (random weights, calibrated BatchNorm) on a toy dataset."""
+    import torch
+
+    from luseg.atomic import atomic_torch_save
+    from luseg.benchmark.synthetic import calibrate_batchnorm, random_batch
+    from luseg.config import resolve
+    from luseg.models import build_model
+    from luseg.runs import Run
+    from luseg.training.ddp_check import write_toy_dataset
+
+    data = write_toy_dataset(tmp_path / "toy", n_train=n_train, n_val=1, n_test=n_test, size=size)
+    overrides = {"data.root": str(data), "data.size": list(size), "data.limit": None}
+    cfg = resolve("luseg_rgb", "smoke", overrides=overrides)
+    torch.manual_seed(3)
+    model = build_model(cfg["model"])
+    calibrate_batchnorm(model, [random_batch(size, 2, torch.device("cpu"), seed=s) for s in (1, 2)])
+    run = Run(tmp_path / "run")
+    run.write_config(cfg)
+    atomic_torch_save({"model": model.state_dict(), "epoch": 1}, run.best)
+    return run

@@ -6,11 +6,10 @@ import json
 
 import pytest
 import torch
-from conftest import assert_refused
+from conftest import assert_refused, random_weight_run
 from torch import nn
 from torch.utils.flop_counter import FlopCounterMode
 
-from luseg.atomic import atomic_torch_save
 from luseg.benchmark.bench import (
     REQUIRED_KEYS,
     BenchOptions,
@@ -25,8 +24,6 @@ from luseg.cli import main
 from luseg.config import resolve
 from luseg.errors import LusegError
 from luseg.models import build_model
-from luseg.runs import Run
-from luseg.training.ddp_check import write_toy_dataset
 
 CPU = torch.device("cpu")
 
@@ -196,16 +193,7 @@ def test_calibrate_batchnorm_averages_the_batch_statistics():
 
 
 def test_parity_route_on_a_run_folder(tmp_path, capsys):
-    data = write_toy_dataset(tmp_path / "toy", n_train=2, n_val=2, n_test=3, size=(64, 64))
-    cfg = resolve(
-        "luseg_rgb", "smoke", overrides={"data.root": str(data), "data.size": [64, 64], "data.limit": None}
-    )
-    torch.manual_seed(3)
-    model = build_model(cfg["model"])
-    calibrate_batchnorm(model, [random_batch((64, 64), 2, CPU, seed=s) for s in (1, 2)])
-    run = Run(tmp_path / "run")
-    run.write_config(cfg)
-    atomic_torch_save({"model": model.state_dict(), "epoch": 1}, run.best)
+    run = random_weight_run(tmp_path, n_train=2, n_test=3)
     out = tmp_path / "parity.json"
     assert main(["bench", "--parity", str(run.path), "--threads", "1", "--json", str(out)]) == 0
     printed = capsys.readouterr().out

@@ -7,17 +7,12 @@ import json
 
 import pytest
 import torch
+from conftest import random_weight_run
 from test_precision import Tiny
 
-from luseg.atomic import atomic_torch_save
-from luseg.benchmark.synthetic import calibrate_batchnorm, random_batch
 from luseg.cli import main
-from luseg.config import resolve
 from luseg.inference import ort_form
 from luseg.inference.precision import prepared
-from luseg.models import build_model
-from luseg.runs import Run
-from luseg.training.ddp_check import write_toy_dataset
 
 CPU = torch.device("cpu")
 MACHINES = {  # relevant /proc/cpuinfo flags, native bf16 -> the form `fast` must take
@@ -64,16 +59,7 @@ def test_fast_takes_the_int8_form_where_it_is_chosen(monkeypatch):
 
 
 def test_parity_of_the_int8_form_calibrates_on_training_frames(tmp_path, capsys):
-    data = write_toy_dataset(tmp_path / "toy", n_train=3, n_val=1, n_test=2, size=(64, 64))
-    cfg = resolve(
-        "luseg_rgb", "smoke", overrides={"data.root": str(data), "data.size": [64, 64], "data.limit": None}
-    )
-    torch.manual_seed(3)
-    model = build_model(cfg["model"])
-    calibrate_batchnorm(model, [random_batch((64, 64), 2, CPU, seed=s) for s in (1, 2)])
-    run = Run(tmp_path / "run")
-    run.write_config(cfg)
-    atomic_torch_save({"model": model.state_dict(), "epoch": 1}, run.best)
+    run = random_weight_run(tmp_path, n_train=3, n_test=2)
     out = tmp_path / "parity.json"
     args = ["bench", "--parity", str(run.path), "--precision", "fp32,onnxruntime_int8", "--threads", "1"]
     assert main([*args, "--json", str(out)]) == 0
