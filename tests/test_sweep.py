@@ -373,3 +373,13 @@ def test_generate_makes_the_missing_simulated_dataset(setup, tmp_path):
     assert names and all((root / "label" / f"{n}.png").is_file() for n in names)
     with pytest.raises(LusegError, match="not a simulated dataset"):
         generate({**toy, "release": "real"}, "tiny", tmp_path / "other")
+
+
+def test_a_shipped_sweep_is_found_by_name_from_any_folder(tmp_path, monkeypatch, capsys):
+    """`luseg sweep main` reads the packaged experiments/sweeps/main.yaml (non-editable installs too)."""
+    from luseg.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["sweep", "main", "per_scene", "--profile", "smoke", "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "main: LuSeg" in out and "per_scene: reuses" in out

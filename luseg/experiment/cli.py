@@ -66,7 +66,11 @@ def data_commands(plan: Plan) -> list[str]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("sweeps", nargs="+", type=Path, metavar="SWEEP.yaml", help="sweep files, in order")
+    p.add_argument(
+        "sweeps", nargs="+", type=Path, metavar="SWEEP",
+        help="sweep files in order: a path, or the name of a shipped sweep (main, per_scene, ablation, "
+        "runtime, npo, variants: experiments/sweeps/NAME.yaml, also after a non-editable install)",
+    )  # fmt: skip
     p.add_argument("--profile", default="cpu", help="smoke | cpu | paper (default: cpu)")
     p.add_argument("--shard", default=None, metavar="k/n", help="run the items with index %% n == k")
     p.add_argument(
@@ -95,11 +99,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-bench", action="store_true", help="train only: leave the benchmark items for later")
 
 
+def sweep_file(given: Path, experiments: Path) -> Path:
+    """`given` itself, or for a bare name that is no file (`main`) the shipped `experiments/sweeps/main.yaml`."""
+    shipped = experiments / "sweeps" / f"{given}.yaml"
+    return shipped if not given.exists() and given.suffix == "" and shipped.is_file() else given
+
+
 def run_sweep(args: argparse.Namespace, out: TextIO | None = None, bench: BenchRunner | None = None) -> int:
     """`luseg sweep` with parsed options (`bench`: a stand-in for `luseg bench`, for tests)."""
     out = out or sys.stdout
     plan = build_plan(
-        args.sweeps, args.profile, data=args.data, npo_root=args.npo_root, dataset=args.dataset,
+        [sweep_file(s, args.experiments) for s in args.sweeps], args.profile, data=args.data, npo_root=args.npo_root, dataset=args.dataset,
         overrides=parse_overrides(args.overrides), experiments=args.experiments,
     )  # fmt: skip
     shard = parse_shard(args.shard)
