@@ -6,6 +6,12 @@ folded, bf16 weights where native, optionally compiled or replayed as a CUDA gra
 for each name which devices run it and where it is offered: `luseg bench` (all forms), `luseg evaluate`
 / `predict`, and training (`train.precision`; `amp` is fp16 autocast with a gradient scaler).
 
+On a CPU, `luseg bench`'s `fast` (and `--parity`) take the arithmetic `ort_form.best_cpu_form()` picks
+for the machine: bf16 where native, ONNX Runtime int8 where there is VNNI but no native bf16, else fp32.
+`luseg evaluate --precision fast` stays on the torch fast path (bf16 where native, else fp32): an int8
+evaluation needs calibration frames, which `luseg export --precision int8` and `--parity` take from the
+training split.
+
 `lookup` turns a name into its record with a one-line error listing the valid names; `autocast` gives
 the autocast context of an eager form; `prepared` turns a model and a batch into the forward function of
 any form (what `luseg bench` times).
