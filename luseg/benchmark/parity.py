@@ -13,16 +13,15 @@ from typing import Any
 
 import torch
 from torch import Tensor
-from torch.utils.data import Subset
 
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.benchmark.measure import measured_on, timestamp
 from luseg.data import build_dataset, make_loader
+from luseg.data.loader import evenly_spaced_batches
 from luseg.distributed import pick_device
 from luseg.errors import LusegError
 from luseg.evaluation.evaluate import load_run_model
-from luseg.inference import ort_form
-from luseg.inference.precision import lookup, prepared
+from luseg.inference.precision import lookup, prepared, runs_int8
 from luseg.metrics import ConfusionMatrix
 from luseg.runs import Run
 
@@ -84,10 +83,7 @@ def parity(
 
 def _calibration_frames(data_cfg: Mapping[str, Any], n: int) -> list[dict[str, Any]]:
     """`n` evenly spaced training frames, one per batch: the int8 forms' activation ranges (never test frames)."""
-    train = build_dataset(data_cfg, "train", train=False)
-    k = min(n, len(train))
-    picks = sorted({round(i * (len(train) - 1) / max(k - 1, 1)) for i in range(k)})
-    return list(make_loader(Subset(train, picks), 1, train=False, seed=0))
+    return evenly_spaced_batches(build_dataset(data_cfg, "train", train=False), n)
 
 
 def run_parity(
@@ -112,7 +108,7 @@ def run_parity(
     bs = batch_size or int((cfg.get("eval") or {}).get("batch_size") or 1)
     loader = make_loader(dataset, bs, train=False, seed=0)
     form = lookup(precision, "bench", device=dev)
-    int8 = form.int8 or (form.fast == "auto" and not form.compile and ort_form.best_cpu_form()[0] == "int8")
+    int8 = runs_int8(form, dev)
     calibration = _calibration_frames({**data_cfg, "limit": None}, calibration_frames) if int8 else ()
 
     def reference(batch: Mapping[str, Any]) -> Mapping[str, Tensor]:

@@ -25,7 +25,7 @@ from typing import Any
 import cv2
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset, Sampler
+from torch.utils.data import DataLoader, Dataset, Sampler, Subset
 
 from luseg.data.sample import STRING_KEYS
 from luseg.errors import DatasetError, LusegError
@@ -153,3 +153,11 @@ def set_epoch(loader: DataLoader, epoch: int, seed: int | None = None) -> None:
             obj.set_epoch(epoch)
     if loader.generator is not None:
         loader.generator.manual_seed(mix_seed(seed, epoch, 1))
+
+
+def evenly_spaced_batches(dataset: Dataset, n: int, batch_size: int = 1) -> list[dict[str, Any]]:
+    """Batches of `n` frames spread evenly over `dataset` (first and last included; all when it has fewer),
+    in order: what calibration and export checks read instead of the first `n` frames of one trajectory."""
+    k = min(n, len(dataset))
+    picks = sorted({round(i * (len(dataset) - 1) / max(k - 1, 1)) for i in range(k)})
+    return list(make_loader(Subset(dataset, picks), batch_size, train=False, seed=0))

@@ -151,6 +151,18 @@ def channels_last_batch(batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
 Forward = Callable[[Mapping[str, Any]], Any]
 
 
+def cpu_form(p: Precision, device: torch.device) -> tuple[str | None, str | None]:
+    """(form, why) that `fast` takes on a CPU (`ort_form.best_cpu_form`); (None, None) for every other case."""
+    if p.fast == "auto" and not p.compile and device.type == "cpu":
+        return ort.best_cpu_form()
+    return None, None
+
+
+def runs_int8(p: Precision, device: torch.device) -> bool:
+    """Whether `p` on `device` is an ONNX Runtime int8 form (it then needs calibration frames)."""
+    return p.int8 or cpu_form(p, device)[0] == "int8"
+
+
 @contextlib.contextmanager
 def prepared(
     precision: str | Precision,
@@ -168,10 +180,9 @@ def prepared(
     frames), or on `batch` itself when none are given (enough for timing, not for parity).
     Everything done to `model` and to the CUDA flags is undone on exit."""
     p = precision if isinstance(precision, Precision) else lookup(precision, device=device)
-    auto_cpu = p.fast == "auto" and not p.compile and device.type == "cpu"
-    form, why = ort.best_cpu_form() if auto_cpu else (None, None)
+    form, why = cpu_form(p, device)
     if p.onnx or form == "int8":  # ONNX Runtime; int8 calibrated on `calibration`, else `batch` (timing only)
-        with ort.ort_form(model, batch, int8=p.int8 or form == "int8", calibration=calibration) as session:
+        with ort.ort_form(model, batch, int8=runs_int8(p, device), calibration=calibration) as session:
             yield (
                 session,
                 batch,

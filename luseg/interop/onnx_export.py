@@ -33,14 +33,14 @@ from typing import Any
 import numpy as np
 import torch
 from torch import Tensor, nn
-from torch.utils.data import Subset
 
 from luseg.atomic import write_with
 from luseg.benchmark.bench import torch_threads
 from luseg.benchmark.measure import latency_stats, time_forward
 from luseg.benchmark.parity import parity
 from luseg.config import merge
-from luseg.data import build_dataset, make_loader
+from luseg.data import build_dataset
+from luseg.data.loader import evenly_spaced_batches
 from luseg.errors import LusegError
 from luseg.hardware import cpu_features, cpu_name
 from luseg.inference.onnx import INPUTS, OPSET, export_onnx, require, run_logits, session
@@ -68,10 +68,8 @@ def load_frames(
     dataset = build_dataset(data_cfg, split, train=False, seed=int(cfg.get("seed", 0)))
     if len(dataset) == 0:
         raise LusegError(f"{data_cfg['root']}: split {split!r} has no frames")
-    picks = sorted(set(np.linspace(0, len(dataset) - 1, min(n, len(dataset))).round().astype(int).tolist()))
     batch_size = batch_size or int((cfg.get("eval") or {}).get("batch_size") or 1)
-    loader = make_loader(Subset(dataset, picks), batch_size, train=False, seed=0)
-    return [{k: b[k] for k in (*INPUTS, "label")} for b in loader]
+    return [{k: b[k] for k in (*INPUTS, "label")} for b in evenly_spaced_batches(dataset, n, batch_size)]
 
 
 def eager_logits(model: nn.Module, frames: Sequence[Mapping[str, Tensor]]) -> list[Tensor]:
