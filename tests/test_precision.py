@@ -29,8 +29,9 @@ def test_each_use_offers_the_names_it_always_did():
     assert names("bench") == (
         "fp32", "fp32_cl", "tf32", "bf16", "fast_fp32", "fast", "fast_compile", "cuda_graphs",
         "onnxruntime", "onnxruntime_int8",  # issue 14: what a deployment runs (CPU only)
+        "int8_reference",  # issue 14: the VNNI int8 model's answers on any CPU (--parity only)
     )  # fmt: skip
-    assert names("bench", device="cpu")[-2:] == ("onnxruntime", "onnxruntime_int8")
+    assert names("bench", device="cpu")[-3:] == ("onnxruntime", "onnxruntime_int8", "int8_reference")
     assert "onnxruntime" not in names("bench", device="cuda")
     assert names("evaluate") == EVALUATE_CHOICES == ("fp32", "bf16", "fp16", "fast", "fast_compile")
     assert names("train") == ("fp32", "bf16", "amp")

@@ -280,3 +280,22 @@ def test_metric_means_skip_nan_seeds():
     m, s, n = mean_std([0.1, 0.3])
     assert (round(m, 6), round(s, 6), n) == (0.2, round(float(np.std([0.1, 0.3], ddof=1)), 6), 2)
     assert mean_std_text(100 * m, 100 * s) == f"20.00 ± {100 * s:.2f}"
+
+
+def test_runtime_rows_of_int8_forms_say_what_stayed_in_fp32():
+    from luseg.report.bench_rows import BenchRow
+    from luseg.report.runtime import runtime_table
+
+    base = {"model": "luseg", "size": [480, 640], "batch": 1, "device": "cpu", "median_ms": 100.0}
+    rows = [
+        BenchRow("a.json", {**base, "precision": "fp32", "median_ms": 400.0}),
+        BenchRow(
+            "a.json", {**base, "precision": "onnxruntime_int8", "int8": {"fp32_parts": ["gates", "stems"]}}
+        ),
+        BenchRow(
+            "a.json", {**base, "precision": "onnxruntime_int8", "int8": {"format": "QDQ"}}
+        ),  # before the switch
+    ]
+    text = runtime_table("paper", rows, [("a.json", Path("a.json"))], "2026-12-17").markdown()
+    assert "onnxruntime_int8 (fp32: gates, stems)" in text and "onnxruntime_int8 (all int8)" in text
+    assert "4.00×" in text  # the int8 rows still compare with their setting's fp32 row

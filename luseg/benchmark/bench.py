@@ -12,7 +12,8 @@ Every row records the hardware (`luseg.hardware.machine`), the date and the 1-mi
 before and after it (a busy machine makes CPU numbers noisy).
 
 Precisions: the bench forms of `luseg.inference.precision.PRECISIONS` (fp32, fp32_cl, tf32, bf16,
-fast_fp32, fast, fast_compile, cuda_graphs). `run_bench` is the programmatic entry (the sweep calls
+fast_fp32, fast, fast_compile, cuda_graphs, onnxruntime, onnxruntime_int8; `int8_reference` only with
+`--parity`). `run_bench` is the programmatic entry (the sweep calls
 it); `--parity RUN` instead compares fp32 eager with `fast` on a trained run's split
 (`luseg.benchmark.parity`).
 """
@@ -46,6 +47,7 @@ from luseg.data.size import SIZE_HELP, parse_size, size_text
 from luseg.distributed import pick_device
 from luseg.errors import LusegError
 from luseg.inference.fold import probe_batch
+from luseg.inference.onnx_int8 import DEFAULT_FP32, parse_fp32_parts
 from luseg.inference.precision import PRECISIONS, lookup, names, prepared
 from luseg.inference.trace import graph_digest
 from luseg.models.registry import build_model
@@ -104,6 +106,9 @@ def check_precisions(requested: Sequence[str], device: torch.device) -> tuple[st
     )
     if not out:
         raise LusegError("--precision: no precision given")
+    for name in out:
+        if PRECISIONS[name].reference:  # its speed is that of fp32 ops on dequantized values: meaningless
+            raise LusegError(f"--precision {name}: answers only, not a speed; use it with --parity RUN")
     return out
 
 
@@ -126,6 +131,7 @@ class BenchOptions:
     seed: int = 0
     note: str | None = None  # free text stored in every row (e.g. "machine busy: other jobs running")
     threads: int | None = None  # torch CPU threads during the bench (None: leave torch's)
+    int8_fp32: tuple[str, ...] = DEFAULT_FP32  # int8 forms: parts kept in fp32 (onnx_int8.FP32_PARTS)
 
 
 def _checked(opts: BenchOptions) -> tuple[BenchOptions, torch.device]:
@@ -204,7 +210,7 @@ def _bench_model(
     for precision in opts.precisions:
         record = PRECISIONS[precision]
         load_before = os.getloadavg()[0]
-        with prepared(record, model, batch, device) as (fn, inputs, extra):
+        with prepared(record, model, batch, device, int8_fp32=opts.int8_fp32) as (fn, inputs, extra):
             with PeakMemory(device) as mem:
                 times = time_forward(fn, inputs, opts.runs, opts.warmup, device)
         row = {
@@ -328,7 +334,7 @@ def _cmd(args: argparse.Namespace) -> int:
             forms = [n for n in args.precision.split(",") if n.strip() and n.strip() != "fp32"]
             result = run_parity(
                 args.parity, args.split, args.checkpoint, args.device, args.batch, args.limit, args.data_root,
-                precision=(forms or ["fast"])[-1].strip(),
+                precision=(forms or ["fast"])[-1].strip(), int8_fp32=args.int8_fp32,
             )  # fmt: skip
         print(format_parity(result))
         if args.json:
@@ -349,6 +355,7 @@ def _cmd(args: argparse.Namespace) -> int:
         seed=args.seed,
         note=args.note,
         threads=args.threads,
+        int8_fp32=args.int8_fp32,
     )
 
     def progress(text: str) -> None:
@@ -392,6 +399,11 @@ def register(commands: Any) -> None:
     p.add_argument(
         "--set", action="append", metavar="KEY=VALUE", help="config override for every model (repeatable)"
     )
+    p.add_argument(
+        "--int8-fp32", type=parse_fp32_parts, default=DEFAULT_FP32, metavar="PARTS",
+        help="int8 forms: parts kept in fp32, from gates (channel attention) and stems (each input up to "
+        "its second layer, residual stream included); default gates,stems; none = all int8, ORT's default",
+    )  # fmt: skip
     p.add_argument("--parity", metavar="RUN", help="instead: compare fp32 eager and fast on RUN's --split")
     p.add_argument("--split", default="test", help="--parity: the split (default test)")
     p.add_argument("--checkpoint", default="best", help="--parity: best or last (default best)")

@@ -7,7 +7,7 @@ applies it to fp32 eager and `make_fast` on every image of a run's split and che
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +21,7 @@ from luseg.data.loader import evenly_spaced_batches
 from luseg.distributed import pick_device
 from luseg.errors import LusegError
 from luseg.evaluation.evaluate import load_run_model
+from luseg.inference.onnx_int8 import DEFAULT_FP32
 from luseg.inference.precision import lookup, prepared, runs_int8
 from luseg.metrics import ConfusionMatrix
 from luseg.runs import Run
@@ -96,6 +97,7 @@ def run_parity(
     data_root: str | None = None,
     precision: str = "fast",
     calibration_frames: int = 16,
+    int8_fp32: Sequence[str] = DEFAULT_FP32,
 ) -> dict[str, Any]:
     """fp32 eager vs `precision` (as `luseg bench` builds it) on every image of a trained run's `split`."""
     dev = pick_device(device)
@@ -114,7 +116,7 @@ def run_parity(
     def reference(batch: Mapping[str, Any]) -> Mapping[str, Tensor]:
         return model({k: v.to(dev) for k, v in batch.items() if isinstance(v, Tensor)})
 
-    with prepared(form, model, next(iter(loader)), dev, calibration) as (fast, _, facts):
+    with prepared(form, model, next(iter(loader)), dev, calibration, int8_fp32) as (fast, _, facts):
         result = parity(reference, fast, loader)
     targets = INT8_PARITY_TARGETS if int8 else PARITY_TARGETS
     same_ok = result["same_class"] >= targets["same_class"]
@@ -138,7 +140,7 @@ def format_parity(r: Mapping[str, Any]) -> str:
     line = f"parity {r['run']} ({r['split']}, {r['images']} images): same class {100 * r['same_class']:.3f} % of {r['pixels']} px"
     if "miou_fast" in r:
         line += (
-            f"; mIoU fp32 {100 * r['miou_reference']:.2f}, fast {100 * r['miou_fast']:.2f} "
+            f"; mIoU fp32 {100 * r['miou_reference']:.2f}, {r['precision']} {100 * r['miou_fast']:.2f} "
             f"(delta {r['miou_delta']:+.2f} points)"
         )
     goal = r["targets"]
@@ -147,9 +149,15 @@ def format_parity(r: Mapping[str, Any]) -> str:
     if r.get("fast_form"):
         line += f"\nfast form: {r['fast_form']} ({r['fast_form_why']})"
     if r.get("onnxruntime"):
+        int8 = r.get("int8") or {}
         line += f"\nONNX Runtime {r['onnxruntime']}" + (
-            ", int8 QDQ calibrated on training frames" if r.get("int8") else ""
+            ", int8 QDQ calibrated on training frames" if int8 else ""
         )
+        if int8:
+            bits = 7 if int8.get("reduce_range") else 8
+            kept = ", ".join(int8.get("fp32_parts") or ["nothing"])
+            line += f", {bits}-bit weights, fp32 kept for {kept} ({int8.get('fp32_nodes', 0)} nodes)"
+            line += f", arithmetic: {int8.get('arithmetic', 'ONNX Runtime int8 kernels')}"
     fast = r.get("fast")
     if fast:
         forms = (

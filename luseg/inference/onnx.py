@@ -50,14 +50,19 @@ def require(module: str) -> ModuleType:
         ) from None
 
 
-def session(path: str | Path, threads: int | None = None) -> Any:
-    """An onnxruntime.InferenceSession of `path` on the CPU execution provider."""
+def session(path: str | Path, threads: int | None = None, *, fused: bool = True) -> Any:
+    """An onnxruntime.InferenceSession of `path` on the CPU execution provider.
+
+    `fused=False` turns every graph optimisation off: an int8 QDQ model then runs as written,
+    DequantizeLinear -> fp32 op -> QuantizeLinear, so ONNX Runtime computes the int8 model's answers in
+    fp32 arithmetic on the quantized values (`luseg.inference.onnx_int8`: its reference arithmetic)."""
     ort = require("onnxruntime")
     options = ort.SessionOptions()
     options.intra_op_num_threads = int(threads or torch.get_num_threads())
     options.inter_op_num_threads = 1
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    level = ort.GraphOptimizationLevel
+    options.graph_optimization_level = level.ORT_ENABLE_ALL if fused else level.ORT_DISABLE_ALL
     try:
         return ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
     except Exception as err:  # a missing, torn or foreign file: one line naming it

@@ -9,27 +9,46 @@ Why these settings (ONNX Runtime's CPU guidance, `quantize_static`'s docstring):
 its CPU kernels are optimised for; u8 activations × s8 weights is the x86 pairing. On an x86 CPU
 without VNNI (AVX2 only, e.g. this project's AMD EPYC machines) the u8×s8 multiply-add instruction
 can saturate its 16-bit intermediate, so weights are quantized to 7 bits (`reduce_range`); with VNNI
-they keep all 8. `reduce_range=None` picks by this machine's flags and the record says which.
+they keep all 8. `reduce_range=None` picks by this machine's flags and the record says which. (Measured
+on the AVX2-only EPYC, trained seed-0 `cpu` runs, 160 test images: 8-bit weights in the fused kernels
+agree with fp32 on 75.4 % of InconSeg's pixels and 98.1 % of LuSeg's, against 98.9 % and 99.2 % for the
+same file in reference arithmetic, `luseg.inference.ort_form`: that gap is the saturation.)
 
-Measured on the trained `cpu`-profile runs (96x128, 32 test frames, AMD EPYC AVX2 without VNNI), argmax
-agreement with eager fp32 for reduce_range on / off: inconseg 98.9 % / 73.0 % (saturation), luseg
-99.1 / 99.4, luseg_rgb 99.6 / 99.3, potcrackseg 98.2 / 97.9, clft 97.0 / 96.9; per-tensor weights were
-no better, nor was quantizing only Conv / MatMul / Gemm. So the guidance holds where it matters most.
+Two parts stay in fp32 by default (`keep_fp32=("gates", "stems")`; `()` is ONNX Runtime's own choice,
+every node it can quantize). They were found by keeping node groups in fp32 one at a time and measuring
+the agreement with eager fp32 (`experiments/int8_sensitivity.py`, trained seed-0 `cpu` runs, 160 test
+images, 8-bit weights in reference arithmetic), and are checked by `luseg bench --parity`:
+- gates (`gate_nodes`): a squeeze-excitation gate is a per-channel vector (global pool, two FCs, sigmoid)
+  that scales a whole feature map, so one uint8 step on the sigmoid's input moves every pixel of that
+  channel; LuSeg's and InconSeg's decoders apply five in a row. Excluding the encoders, the fusion or the
+  last ConvTranspose changed LuSeg's agreement by < 0.05 points; excluding the gates took it from 99.23 %
+  (+1.20 mIoU points) to 99.65 % (+0.01).
+- stems (`stem_nodes`): each input up to its second layer. The transformers lose most there: PotCrackSeg
+  97.76 % -> 98.97 % with only the depth encoder's patch embedding in fp32, CLFT 94.49 % -> 96.58 % with
+  only its embedding; the attention, MLPs, GELUs, LayerNorms or residual Adds in fp32, one group at a
+  time, recovered < 0.15 points each, and the input tensor itself (the first layer only) < 0.1.
+Both parts together: LuSeg 99.67 % (-0.02), InconSeg 99.18 % (-0.07), PotCrackSeg 99.54 % (-0.03), CLFT
+98.08 % (-0.17; its full-resolution head in fp32 as well: 98.98 %, still short). Their cost: LuSeg at paper settings (480x640, AVX2, 7-bit weights, 2 threads) took
+4008 ms against 3874 ms with every node in int8, +3 %, inside this machine's spread between runs.
+Other calibrations (Percentile, Entropy; 4 or 64 frames instead of 16) moved agreement by < 0.4 points.
 """
 
 from __future__ import annotations
 
 import logging
 import os
+import re
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+from luseg.errors import LusegError
 from luseg.hardware import cpu_features
 from luseg.inference.onnx import feeds, require, session
 
 VNNI_FLAGS = ("avx512_vnni", "avx_vnni")
+COMPUTE_OPS = ("Conv", "ConvTranspose", "MatMul", "Gemm")  # the layers that bound a stem
 
 
 def has_vnni() -> bool:
@@ -56,6 +75,70 @@ class _Reader:
         return next(self._next, None)
 
 
+def _float_shapes(model: Any) -> dict[str, list[int | None]]:
+    """Every float tensor's shape from the model's shape inference (None for a symbolic dimension);
+    integer tensors (shape arithmetic) are left out: there is nothing to quantize in them."""
+    out = {}
+    for info in (*model.graph.value_info, *model.graph.input, *model.graph.output):
+        t = info.type.tensor_type
+        if t.HasField("shape") and t.elem_type == 1:  # TensorProto.FLOAT
+            out[info.name] = [d.dim_value if d.HasField("dim_value") else None for d in t.shape.dim]
+    return out
+
+
+def gate_nodes(model: Any) -> list[str]:
+    """Names of the nodes whose every output is a per-channel vector ([B, C], or [B, C, 1, 1]): the
+    channel-attention gates (squeeze-excitation: pool, FCs, sigmoid), which `gates="fp32"` keeps in fp32."""
+    shapes = _float_shapes(model)
+
+    def vector(name: str) -> bool:
+        shape = shapes.get(name)
+        return shape is not None and len(shape) >= 2 and all(d == 1 for d in shape[2:])
+
+    return [n.name for n in model.graph.node if n.output and all(vector(o) for o in n.output)]
+
+
+def stem_nodes(model: Any) -> list[str]:
+    """Names of the nodes of each input's stem: from the graph input through its first Conv / MatMul /
+    Gemm, then every op after it up to (not including) the next such layer, following float tensors only.
+    For a CNN that is the first conv and its pooling; for a transformer the patch embedding, its norm and
+    the residual stream (the Adds and LayerNorms between the blocks' linear layers), where a few
+    outlier channels set a per-tensor uint8 range too wide for all the others."""
+    shapes = _float_shapes(model)
+    consumers: dict[str, list[Any]] = {}
+    for node in model.graph.node:
+        for name in node.input:
+            consumers.setdefault(name, []).append(node)
+    frontier = [(i.name, 0) for i in model.graph.input]  # (tensor, compute layers passed on the way)
+    seen: set[str] = set()
+    out = []
+    while frontier:
+        tensor, passed = frontier.pop()
+        for node in consumers.get(tensor, []):
+            compute = node.op_type in COMPUTE_OPS
+            if node.name in seen or (compute and passed):
+                continue
+            seen.add(node.name)
+            out.append(node.name)
+            frontier.extend((o, passed + compute) for o in node.output if o in shapes)
+    return out
+
+
+FP32_PARTS = {"gates": gate_nodes, "stems": stem_nodes}  # what `keep_fp32` may name
+DEFAULT_FP32 = ("gates", "stems")
+
+
+def parse_fp32_parts(text: str) -> tuple[str, ...]:
+    """'gates,stems' -> ('gates', 'stems'); 'none' -> (): the `--int8-fp32` flag, one-line errors."""
+    parts = tuple(p.strip() for p in text.split(",") if p.strip())
+    if parts == ("none",):
+        return ()
+    unknown = [p for p in parts if p not in FP32_PARTS]
+    if unknown or not parts:
+        raise LusegError(f"--int8-fp32 {text!r}: expected none or a comma list of {', '.join(FP32_PARTS)}")
+    return parts
+
+
 def _why(reduce: bool, auto: bool) -> str:
     if not auto:
         return "set by the caller"
@@ -69,9 +152,20 @@ def quantize_int8(
     *,
     reduce_range: bool | None = None,
     per_channel: bool = True,
+    keep_fp32: Iterable[str] = DEFAULT_FP32,
+    fp32_matching: str | None = None,
 ) -> dict[str, Any]:
-    """Write the int8 QDQ model of `fp32_path` to `out_path`, calibrated on `frames`; returns the settings."""
+    """Write the int8 QDQ model of `fp32_path` to `out_path`, calibrated on `frames`; returns the settings.
+
+    `keep_fp32` names the parts left in fp32 (`FP32_PARTS`: "gates", "stems"; module docstring); ()
+    quantizes every node ONNX Runtime can, its own default. `fp32_matching`, a regular expression, also
+    keeps every node whose name (after ONNX Runtime's pre-processing) it finds (experiments/int8_sensitivity.py)."""
+    keep_fp32 = tuple(keep_fp32)
+    unknown = [p for p in keep_fp32 if p not in FP32_PARTS]
+    if unknown:
+        raise LusegError(f"int8 keep_fp32 {unknown[0]!r}: expected parts of {', '.join(FP32_PARTS)}")
     q = require("onnxruntime.quantization")
+    onnx = require("onnx")
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     fp32_path, out_path = Path(fp32_path), Path(out_path)
@@ -83,6 +177,12 @@ def quantize_int8(
         # per channel and falls back to per-tensor, as intended: keep the command's output readable.
         logging.disable(logging.WARNING)
         quant_pre_process(str(fp32_path), tmp)
+        pre = onnx.load(tmp)
+        fp32_nodes = {name for part in keep_fp32 for name in FP32_PARTS[part](pre)}
+        if fp32_matching:
+            fp32_nodes |= {n.name for n in pre.graph.node if re.search(fp32_matching, n.name)}
+        fp32_nodes = sorted(fp32_nodes)
+        del pre
         reader = _Reader(fp32_path, frames)
         q.quantize_static(
             tmp,
@@ -94,6 +194,7 @@ def quantize_int8(
             activation_type=q.QuantType.QUInt8,
             weight_type=q.QuantType.QInt8,
             calibrate_method=q.CalibrationMethod.MinMax,
+            nodes_to_exclude=fp32_nodes,
             # One batch at a time: its activations are reduced to min/max and merged before the next
             # batch runs, so memory holds one batch's activations, not every frame's (paper size: GBs).
             extra_options={"CalibStridedMinMax": 1},
@@ -110,4 +211,7 @@ def quantize_int8(
         "calibration_frames": reader.count,
         "reduce_range": reduce,
         "reduce_range_why": _why(reduce, reduce_range is None),
+        "fp32_parts": list(keep_fp32),
+        **({"fp32_matching": fp32_matching} if fp32_matching else {}),
+        "fp32_nodes": len(fp32_nodes),
     }

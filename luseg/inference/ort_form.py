@@ -10,6 +10,13 @@ yields an `OrtModel`. The files live in a temporary folder for the block's durat
   int8  where the CPU has VNNI (avx512_vnni / avx_vnni) but no native bf16, and onnxruntime is installed:
         ONNX Runtime static int8 (u8 activations x s8 weights is what VNNI multiplies natively);
   fp32  elsewhere: the torch fast path in fp32 (BatchNorm folded, faster memory format).
+
+The int8 form's answers can be checked on any CPU: `ort_form(..., int8=True, reference=True)` builds
+the model a VNNI CPU runs (8-bit weights) and has ONNX Runtime execute it without fusing the QDQ nodes
+into int8 kernels, i.e. every Conv / MatMul multiplies the dequantized int8 values in fp32 and the next
+QuantizeLinear rounds the result back to uint8. That is what VNNI's exact int32 accumulation computes,
+up to rounding ties; without VNNI the fused u8*s8 kernels saturate on 8-bit weights, which is why the
+timed form uses 7 bits there (`luseg.inference.onnx_int8`).
 """
 
 from __future__ import annotations
@@ -26,7 +33,9 @@ from torch import Tensor, nn
 
 from luseg.hardware import cpu_features, native_bf16
 from luseg.inference.onnx import OPSET, export_onnx, require, run_logits, session
-from luseg.inference.onnx_int8 import VNNI_FLAGS, quantize_int8
+from luseg.inference.onnx_int8 import DEFAULT_FP32, VNNI_FLAGS, quantize_int8
+
+REFERENCE_ARITHMETIC = "reference: QDQ graph unfused, fp32 products of the quantized values (no speed)"
 
 
 def best_cpu_form() -> tuple[str, str]:
@@ -44,8 +53,10 @@ def best_cpu_form() -> tuple[str, str]:
 class OrtModel:
     """An ONNX Runtime session called like a model: batch -> {"logits": float32 tensor}."""
 
-    def __init__(self, path: Path, facts: dict[str, Any], threads: int | None = None) -> None:
-        self.session = session(path, threads)
+    def __init__(
+        self, path: Path, facts: dict[str, Any], threads: int | None = None, fused: bool = True
+    ) -> None:
+        self.session = session(path, threads, fused=fused)
         self.facts = facts
 
     def __call__(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
@@ -60,14 +71,29 @@ def ort_form(
     int8: bool = False,
     calibration: Sequence[Mapping[str, Any]] = (),
     threads: int | None = None,
+    reference: bool = False,
+    keep_fp32: Sequence[str] = DEFAULT_FP32,
 ) -> Iterator[OrtModel]:
-    """`model` exported at `example`'s H, W and opened in ONNX Runtime (int8: calibrated on `calibration`)."""
+    """`model` exported at `example`'s H, W and opened in ONNX Runtime (int8: calibrated on `calibration`).
+
+    `reference=True` (int8 only) quantizes with 8-bit weights, as on a VNNI CPU, and runs the QDQ graph
+    unfused: the answers of the int8 model a VNNI CPU runs, on any CPU, at no meaningful speed.
+    `keep_fp32`: the parts left in fp32 (`luseg.inference.onnx_int8.quantize_int8`)."""
+    if reference and not int8:
+        raise ValueError("ort_form: reference arithmetic is an int8 form")
     with tempfile.TemporaryDirectory(prefix="luseg-ort-") as tmp:
         path = Path(tmp) / "model.onnx"
         export_onnx(model, tuple(example["rgb"].shape[-2:]), path)
         facts: dict[str, Any] = {"onnxruntime": require("onnxruntime").__version__, "opset": OPSET}
         if int8:
             int8_path = Path(tmp) / "model-int8.onnx"
-            facts["int8"] = quantize_int8(path, int8_path, calibration or [example])
+            facts["int8"] = quantize_int8(
+                path,
+                int8_path,
+                calibration or [example],
+                reduce_range=False if reference else None,
+                keep_fp32=keep_fp32,
+            )
+            facts["int8"]["arithmetic"] = REFERENCE_ARITHMETIC if reference else "ONNX Runtime int8 kernels"
             path = int8_path
-        yield OrtModel(path, facts, threads)
+        yield OrtModel(path, facts, threads, fused=not reference)

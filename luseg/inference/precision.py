@@ -10,7 +10,8 @@ On a CPU, `luseg bench`'s `fast` (and `--parity`) take the arithmetic `ort_form.
 for the machine: bf16 where native, ONNX Runtime int8 where there is VNNI but no native bf16, else fp32.
 `luseg evaluate --precision fast` stays on the torch fast path (bf16 where native, else fp32): an int8
 evaluation needs calibration frames, which `luseg export --precision int8` and `--parity` take from the
-training split.
+training split. `int8_reference` is the int8 model a VNNI CPU runs, computed in reference arithmetic
+(`ort_form`): its answers on any CPU, for `--parity` only, never timed.
 
 `lookup` turns a name into its record with a one-line error listing the valid names; `autocast` gives
 the autocast context of an eager form; `prepared` turns a model and a batch into the forward function of
@@ -53,6 +54,7 @@ class Precision:
     grad_scaler: bool = False  # training: scale the loss (fp16 gradients underflow)
     onnx: bool = False  # exported to ONNX and run in ONNX Runtime (what a deployment runs; CPU only)
     int8: bool = False  # ONNX Runtime static int8 (QDQ), calibrated on the frames given
+    reference: bool = False  # int8 answers in reference arithmetic (ort_form): for --parity, never timed
 
 
 CUDA = ("cuda",)
@@ -75,6 +77,9 @@ _TABLE = (
               devices=("cpu",), onnx=True),
     Precision("onnxruntime_int8", "onnxruntime with static int8 (QDQ) calibrated on the timed batch",
               devices=("cpu",), onnx=True, int8=True),
+    Precision("int8_reference", "the int8 model a VNNI CPU runs (8-bit weights) in reference arithmetic "
+              "(QDQ unfused): its answers on any CPU, --parity only", devices=("cpu",), onnx=True, int8=True,
+              reference=True),
 )
 # fmt: on
 PRECISIONS: dict[str, Precision] = {p.name: p for p in _TABLE}
@@ -170,6 +175,7 @@ def prepared(
     batch: dict[str, Tensor],
     device: torch.device,
     calibration: Sequence[Mapping[str, Any]] = (),
+    int8_fp32: Sequence[str] = ort.DEFAULT_FP32,
 ) -> Iterator[tuple[Forward, dict[str, Tensor], dict[str, Any]]]:
     """(forward function, `batch` prepared for it, facts for a bench row) of `model` in `precision`.
 
@@ -177,12 +183,16 @@ def prepared(
     inference form builds the fast path on `batch` and reports what it did (`fast`, `channels_last`).
     `fast` on a CPU takes the form `ort_form.best_cpu_form()` picks (bf16 / int8 / fp32) and says which
     (`fast_form`, `fast_form_why`); the ONNX Runtime forms calibrate int8 on `calibration` (training
-    frames), or on `batch` itself when none are given (enough for timing, not for parity).
+    frames), or on `batch` itself when none are given (enough for timing, not for parity), with the
+    parts named by `int8_fp32` left in fp32 (`luseg.inference.onnx_int8.FP32_PARTS`).
     Everything done to `model` and to the CUDA flags is undone on exit."""
     p = precision if isinstance(precision, Precision) else lookup(precision, device=device)
     form, why = cpu_form(p, device)
     if p.onnx or form == "int8":  # ONNX Runtime; int8 calibrated on `calibration`, else `batch` (timing only)
-        with ort.ort_form(model, batch, int8=runs_int8(p, device), calibration=calibration) as session:
+        int8 = runs_int8(p, device)
+        with ort.ort_form(
+            model, batch, int8=int8, calibration=calibration, reference=p.reference, keep_fp32=int8_fp32
+        ) as session:
             yield (
                 session,
                 batch,

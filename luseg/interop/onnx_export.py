@@ -44,7 +44,7 @@ from luseg.data.loader import evenly_spaced_batches
 from luseg.errors import LusegError
 from luseg.hardware import cpu_features, cpu_name
 from luseg.inference.onnx import INPUTS, OPSET, export_onnx, require, run_logits, session
-from luseg.inference.onnx_int8 import has_vnni, quantize_int8
+from luseg.inference.onnx_int8 import DEFAULT_FP32, has_vnni, parse_fp32_parts, quantize_int8
 from luseg.runs import Run, model_label, run_id, write_json
 
 SCHEMA = "luseg.onnx/1"
@@ -183,6 +183,7 @@ def export_run(
     calib_frames: int = 32,
     runs: int = 20,
     threads: int | None = None,
+    int8_fp32: Sequence[str] = DEFAULT_FP32,
 ) -> dict[str, Any]:
     """Export, validate and time the inference network of `run_dir` as `out` (+ `out`.json); returns the record.
     `runs=0` skips the latency measurement."""
@@ -211,7 +212,7 @@ def export_run(
             )
         quant, timed = None, {"ort_fp32": fp32_path}
         if precision == "int8":
-            quant = quantize_int8(fp32_path, int8_path, calib)
+            quant = quantize_int8(fp32_path, int8_path, calib, keep_fp32=int8_fp32)
             checks["int8"] = compare(session(int8_path, n), test, reference)
             checks["int8"]["meets_goal"] = meets_int8_goal(checks["int8"])
             timed["ort_int8"] = int8_path
@@ -315,7 +316,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     record = export_run(
         args.run, args.out, fmt=args.format, precision=args.precision, frames=args.frames, split=args.split,
         data_root=args.data, checkpoint=args.checkpoint, calib_frames=args.calib_frames, runs=args.runs,
-        threads=args.threads,
+        threads=args.threads, int8_fp32=args.int8_fp32,
     )  # fmt: skip
     print(format_record(record))
     print(f"wrote {args.out} and {sidecar(args.out)}")
@@ -338,6 +339,11 @@ def register(commands: Any) -> None:
     p.add_argument(
         "--calib-frames", type=int, default=32, help="int8: training frames to calibrate on (default 32)"
     )
+    p.add_argument(
+        "--int8-fp32", type=parse_fp32_parts, default=DEFAULT_FP32, metavar="PARTS",
+        help="int8 forms: parts kept in fp32, from gates (channel attention) and stems (each input up to "
+        "its second layer, residual stream included); default gates,stems; none = all int8, ORT's default",
+    )  # fmt: skip
     p.add_argument("--data", default=None, help="dataset root, if it moved since training")
     p.add_argument("--checkpoint", choices=("best", "last"), default="best")
     p.add_argument("--runs", type=int, default=20, help="timed runs per latency (default 20; 0: no timing)")

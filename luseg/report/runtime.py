@@ -52,6 +52,15 @@ def _setting(b: BenchRow) -> tuple:
     return b.source, b.model, b.device, b.size or (), b.batch
 
 
+def _precision(row: dict) -> str | None:
+    """The row's precision; an int8 row also says what it kept in fp32 (`luseg bench --int8-fp32`)."""
+    int8 = row.get("int8")
+    if not isinstance(int8, dict):
+        return row.get("precision")
+    parts = int8.get("fp32_parts") or []
+    return f"{row.get('precision')} ({'fp32: ' + ', '.join(parts) if parts else 'all int8'})"
+
+
 def runtime_table(
     profile: str, bench: Sequence[BenchRow], files: Sequence[tuple[str, Path]], timestamp: str | None
 ) -> Table:
@@ -64,7 +73,7 @@ def runtime_table(
         records.append({
             "method": b.label(), "model": b.model, "profile": r.get("profile") or None,
             "height": size[0] if size else None, "width": size[1] if size else None, "batch": b.batch,
-            "precision": r.get("precision"), "channels_last": bool(r.get("channels_last")), "device": b.device,
+            "precision": _precision(r), "channels_last": bool(r.get("channels_last")), "device": b.device,
             "hardware": b.hardware(), "median_ms": median, "p90_ms": to_float(r.get("p90_ms")),
             "speedup_vs_fp32": reference / median if reference is not None and median > 0 else None,
             "images_per_s": b.batch * 1000.0 / median if median > 0 else math.nan,
