@@ -26,6 +26,7 @@ from torch import Tensor
 from luseg.benchmark.parity import parity
 from luseg.data import build_dataset, make_loader
 from luseg.data.loader import evenly_spaced_batches
+from luseg.errors import LusegError
 from luseg.evaluation.evaluate import load_run_model
 from luseg.inference.onnx import export_onnx
 from luseg.inference.onnx_int8 import parse_fp32_parts, quantize_int8
@@ -40,13 +41,18 @@ def group(text: str) -> tuple[str, str]:
     return name, pattern
 
 
+def parts(text: str) -> tuple[str, ...]:
+    try:
+        return parse_fp32_parts(text, flag="--keep")
+    except LusegError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("run", type=Path, help="a finished run folder")
     p.add_argument("--group", type=group, action="append", default=[], help="NAME=REGEX (repeatable)")
-    p.add_argument(
-        "--keep", type=parse_fp32_parts, default=(), help="parts kept in fp32 in every row (default none)"
-    )
+    p.add_argument("--keep", type=parts, default=(), help="parts kept in fp32 in every row (default none)")
     p.add_argument(
         "--fused", action="store_true", help="run this CPU's int8 kernels, not the reference arithmetic"
     )
@@ -89,4 +95,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except LusegError as err:  # bad input: one line, as the luseg commands do
+        raise SystemExit(f"error: {err}") from None

@@ -117,6 +117,12 @@ def test_reference_arithmetic_gives_the_int8_kernels_answers(tmp_path):
     print("max |kernels - reference|", abs(kernels - reference).max(), "max |fp32|", abs(fp32).max())
 
 
+def test_a_bad_int8_fp32_flag_is_one_line_before_any_work(capsys):
+    assert main(["bench", "--model", "luseg", "--profile", "smoke", "--int8-fp32", "gate"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "error: --int8-fp32 'gate': expected none or a comma list of gates, stems"
+
+
 def test_reference_arithmetic_is_never_timed(capsys):
     assert (
         main(["bench", "--model", "luseg", "--profile", "smoke", "--precision", "fp32,int8_reference"]) == 2

@@ -334,7 +334,7 @@ def _cmd(args: argparse.Namespace) -> int:
             forms = [n for n in args.precision.split(",") if n.strip() and n.strip() != "fp32"]
             result = run_parity(
                 args.parity, args.split, args.checkpoint, args.device, args.batch, args.limit, args.data_root,
-                precision=(forms or ["fast"])[-1].strip(), int8_fp32=args.int8_fp32,
+                precision=(forms or ["fast"])[-1].strip(), int8_fp32=parse_fp32_parts(args.int8_fp32),
             )  # fmt: skip
         print(format_parity(result))
         if args.json:
@@ -355,7 +355,7 @@ def _cmd(args: argparse.Namespace) -> int:
         seed=args.seed,
         note=args.note,
         threads=args.threads,
-        int8_fp32=args.int8_fp32,
+        int8_fp32=parse_fp32_parts(args.int8_fp32),
     )
 
     def progress(text: str) -> None:
@@ -400,7 +400,7 @@ def register(commands: Any) -> None:
         "--set", action="append", metavar="KEY=VALUE", help="config override for every model (repeatable)"
     )
     p.add_argument(
-        "--int8-fp32", type=parse_fp32_parts, default=DEFAULT_FP32, metavar="PARTS",
+        "--int8-fp32", default=",".join(DEFAULT_FP32), metavar="PARTS",
         help="int8 forms: parts kept in fp32, from gates (channel attention) and stems (each input up to "
         "its second layer, residual stream included); default gates,stems; none = all int8, ORT's default",
     )  # fmt: skip

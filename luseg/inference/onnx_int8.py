@@ -128,14 +128,14 @@ FP32_PARTS = {"gates": gate_nodes, "stems": stem_nodes}  # what `keep_fp32` may 
 DEFAULT_FP32 = ("gates", "stems")
 
 
-def parse_fp32_parts(text: str) -> tuple[str, ...]:
+def parse_fp32_parts(text: str, flag: str = "--int8-fp32") -> tuple[str, ...]:
     """'gates,stems' -> ('gates', 'stems'); 'none' -> (): the `--int8-fp32` flag, one-line errors."""
     parts = tuple(p.strip() for p in text.split(",") if p.strip())
     if parts == ("none",):
         return ()
     unknown = [p for p in parts if p not in FP32_PARTS]
     if unknown or not parts:
-        raise LusegError(f"--int8-fp32 {text!r}: expected none or a comma list of {', '.join(FP32_PARTS)}")
+        raise LusegError(f"{flag} {text!r}: expected none or a comma list of {', '.join(FP32_PARTS)}")
     return parts
 
 

@@ -316,7 +316,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
     record = export_run(
         args.run, args.out, fmt=args.format, precision=args.precision, frames=args.frames, split=args.split,
         data_root=args.data, checkpoint=args.checkpoint, calib_frames=args.calib_frames, runs=args.runs,
-        threads=args.threads, int8_fp32=args.int8_fp32,
+        threads=args.threads, int8_fp32=parse_fp32_parts(args.int8_fp32),
     )  # fmt: skip
     print(format_record(record))
     print(f"wrote {args.out} and {sidecar(args.out)}")
@@ -340,7 +340,7 @@ def register(commands: Any) -> None:
         "--calib-frames", type=int, default=32, help="int8: training frames to calibrate on (default 32)"
     )
     p.add_argument(
-        "--int8-fp32", type=parse_fp32_parts, default=DEFAULT_FP32, metavar="PARTS",
+        "--int8-fp32", default=",".join(DEFAULT_FP32), metavar="PARTS",
         help="int8 forms: parts kept in fp32, from gates (channel attention) and stems (each input up to "
         "its second layer, residual stream included); default gates,stems; none = all int8, ORT's default",
     )  # fmt: skip
