@@ -25,6 +25,7 @@ from luseg.atomic import atomic_torch_save  # noqa: E402
 from luseg.cli import main  # noqa: E402
 from luseg.config import resolve  # noqa: E402
 from luseg.evaluation.evaluate import inference_config  # noqa: E402
+from luseg.hardware import cpu_features  # noqa: E402
 from luseg.inference.onnx import run_logits, session  # noqa: E402
 from luseg.interop import onnx_export  # noqa: E402
 from luseg.interop.onnx_export import export_run, sidecar  # noqa: E402
@@ -165,7 +166,7 @@ def test_int8_export_is_calibrated_agrees_and_is_timed(toy, tmp_path, capsys):
     rows = record["latency"]["rows"]
     assert set(rows) == {"torch_eager_fp32", "ort_fp32", "ort_int8"} and record["latency"]["threads"] == 1
     assert all(len(r["latencies_ms"]) == 2 and r["median_ms"] > 0 for r in rows.values())
-    assert record["hardware"]["cpu_flags"] == onnx_export.cpu_features()
+    assert record["hardware"]["cpu_flags"] == cpu_features() and "cpu_microarch" in record["hardware"]
     assert record["quantization"]["reduce_range"] == (not record["hardware"]["vnni"])
 
 

@@ -42,7 +42,7 @@ from luseg.config import merge
 from luseg.data import build_dataset
 from luseg.data.loader import evenly_spaced_batches
 from luseg.errors import LusegError
-from luseg.hardware import cpu_features, cpu_name
+from luseg.hardware import machine
 from luseg.inference.onnx import INPUTS, OPSET, export_onnx, require, run_logits, session
 from luseg.inference.onnx_int8 import DEFAULT_FP32, has_vnni, parse_fp32_parts, quantize_int8
 from luseg.runs import Run, model_label, run_id, write_json
@@ -260,13 +260,7 @@ def export_run(
             "onnxruntime": ort.__version__,
             "python": platform.python_version(),
         },
-        "hardware": {
-            "cpu": cpu_name(),
-            "cpu_flags": cpu_features(),
-            "vnni": has_vnni(),
-            "cpu_cores": os.cpu_count(),
-            "threads": n,
-        },
+        "hardware": {**machine("cpu"), "vnni": has_vnni(), "threads": n},
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     write_json(sidecar(out), record)
@@ -308,7 +302,8 @@ def format_record(r: Mapping[str, Any]) -> str:
         )
     hw = r["hardware"]
     vnni = "VNNI" if hw["vnni"] else "no VNNI: int8 runs on AVX2-class kernels"
-    lines.append(f"CPU: {hw['cpu']} [{' '.join(hw['cpu_flags']) or 'no relevant flags'}] ({vnni})")
+    arch = f" ({hw['cpu_microarch']})" if hw.get("cpu_microarch") else ""
+    lines.append(f"CPU: {hw['cpu']}{arch} [{' '.join(hw['cpu_flags']) or 'no relevant flags'}] ({vnni})")
     return "\n".join(lines)
 
 
