@@ -47,7 +47,7 @@ from luseg.data.size import SIZE_HELP, parse_size, size_text
 from luseg.distributed import pick_device
 from luseg.errors import LusegError
 from luseg.inference.fold import probe_batch
-from luseg.inference.onnx_int8 import DEFAULT_FP32, parse_fp32_parts
+from luseg.inference.onnx_int8 import DEFAULT_FP32, add_int8_fp32_flag, parse_fp32_parts
 from luseg.inference.precision import PRECISIONS, lookup, names, prepared
 from luseg.inference.trace import graph_digest
 from luseg.models.registry import build_model
@@ -399,11 +399,7 @@ def register(commands: Any) -> None:
     p.add_argument(
         "--set", action="append", metavar="KEY=VALUE", help="config override for every model (repeatable)"
     )
-    p.add_argument(
-        "--int8-fp32", default=",".join(DEFAULT_FP32), metavar="PARTS",
-        help="int8 forms: parts kept in fp32, from gates (channel attention) and stems (each input up to "
-        "its second layer, residual stream included); default gates,stems; none = all int8, ORT's default",
-    )  # fmt: skip
+    add_int8_fp32_flag(p)
     p.add_argument("--parity", metavar="RUN", help="instead: compare fp32 eager and fast on RUN's --split")
     p.add_argument("--split", default="test", help="--parity: the split (default test)")
     p.add_argument("--checkpoint", default="best", help="--parity: best or last (default best)")

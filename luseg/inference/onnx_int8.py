@@ -139,6 +139,16 @@ def parse_fp32_parts(text: str, flag: str = "--int8-fp32") -> tuple[str, ...]:
     return parts
 
 
+def add_int8_fp32_flag(parser: Any) -> None:
+    """The `--int8-fp32 PARTS` flag of `luseg bench` and `luseg export` (a string: `parse_fp32_parts` reads
+    it in the command, so a bad value is the usual one-line error, exit 2)."""
+    parser.add_argument(
+        "--int8-fp32", default=",".join(DEFAULT_FP32), metavar="PARTS",
+        help="int8 forms: parts kept in fp32, from gates (channel attention) and stems (each input up to "
+        "its second layer, residual stream included); default gates,stems; none = all int8, ORT's default",
+    )  # fmt: skip
+
+
 def _why(reduce: bool, auto: bool) -> str:
     if not auto:
         return "set by the caller"

@@ -44,7 +44,13 @@ from luseg.data.loader import evenly_spaced_batches
 from luseg.errors import LusegError
 from luseg.hardware import machine
 from luseg.inference.onnx import INPUTS, OPSET, export_onnx, require, run_logits, session
-from luseg.inference.onnx_int8 import DEFAULT_FP32, has_vnni, parse_fp32_parts, quantize_int8
+from luseg.inference.onnx_int8 import (
+    DEFAULT_FP32,
+    add_int8_fp32_flag,
+    has_vnni,
+    parse_fp32_parts,
+    quantize_int8,
+)
 from luseg.runs import Run, model_label, run_id, write_json
 
 SCHEMA = "luseg.onnx/1"
@@ -334,11 +340,7 @@ def register(commands: Any) -> None:
     p.add_argument(
         "--calib-frames", type=int, default=32, help="int8: training frames to calibrate on (default 32)"
     )
-    p.add_argument(
-        "--int8-fp32", default=",".join(DEFAULT_FP32), metavar="PARTS",
-        help="int8 forms: parts kept in fp32, from gates (channel attention) and stems (each input up to "
-        "its second layer, residual stream included); default gates,stems; none = all int8, ORT's default",
-    )  # fmt: skip
+    add_int8_fp32_flag(p)
     p.add_argument("--data", default=None, help="dataset root, if it moved since training")
     p.add_argument("--checkpoint", choices=("best", "last"), default="best")
     p.add_argument("--runs", type=int, default=20, help="timed runs per latency (default 20; 0: no timing)")
