@@ -139,6 +139,10 @@ RULES: dict[str, Rule] = {
     "train.epochs": INT1,
     "train.batch_size": INT1,
     "train.stop_after_epochs": INT0_NULL,
+    "train.plateau": Rule("mapping", null=True),  # stop on flat validation mIoU (luseg.training.stopping)
+    "train.plateau.window": INT1,
+    "train.plateau.min_gain": Rule("number", lo=0),  # points of mIoU
+    "train.plateau.min_epochs": INT0_NULL,
     "train.grad_clip": Rule("number", lo=0, null=True),  # 0 or null: no clipping
     "train.precision": Rule("str", choices=("fp32", "bf16", "amp")),
     "train.deterministic": BOOL,
@@ -173,6 +177,7 @@ RULES: dict[str, Rule] = {
     "data.size": Rule("size", null=True),
     "data.limit": INT1_NULL,
     "data.num_workers": INT0_NULL,
+    "data.cache": BOOL,
     "data.depth_mode": Rule("str", choices=("max", "metric", "inverse"), null=True),
     "data.max_range_m": POSITIVE_NULL,
     "data.near_m": POSITIVE_NULL,

@@ -52,6 +52,7 @@ except ImportError:  # not POSIX: run folders are not locked
 NON_SEMANTIC = (
     "data.root",
     "data.num_workers",
+    "data.cache",
     "eval.num_workers",
     "model.teacher_checkpoint",
     "train.stop_after_epochs",

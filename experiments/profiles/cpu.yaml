@@ -10,3 +10,4 @@ data:
   size: [96, 128]
   limit: null
   num_workers: 0
+  cache: true      # decoded frames stay in memory (~35 MB): later epochs skip PNG decoding

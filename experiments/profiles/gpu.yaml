@@ -1,8 +1,7 @@
 # One GPU (sized for an H100, not yet measured on one): the main + ablation sweeps on LunarSeg-sim at
 # 240x320 in about ten minutes. The models' cpu-sized backbones (ResNet-18 / MiT-B0 / ViT-Ti, random init)
-# and the cpu recipes (AdamW, warm-up + poly, Lovász + CE), run 4x longer than on the CPU (24 epochs: where
-# the cpu learning curves flatten, reports/figures/cpu_long_curves.png) on 2x more frames at 6x the pixels,
-# under bf16 autocast with channels_last.
+# and the cpu recipes (AdamW, warm-up + exponential decay, Lovász + CE, each run until its validation
+# mIoU plateaus) on 2x more frames at 6x the pixels, under bf16 autocast with channels_last.
 recipe: cpu
 model_profile: cpu   # the backbone sizes of each model YAML's `profiles: {cpu: ...}` block
 data:
@@ -12,7 +11,6 @@ data:
   limit: null
   num_workers: 8
 train:
-  epochs: 24
   batch_size: 16
   precision: bf16
   channels_last: true

@@ -53,8 +53,12 @@ class RGBDDataset(Dataset):
         seed: int = 0,
         depth_scale_m: float | None = None,
         near_m: float = depth_codes.DEFAULT_NEAR_M,
+        cache: bool = False,
     ) -> None:
         self.root = Path(root)
+        # cache: keep each sample's stored arrays (uint8 / uint16, as decoded) in memory after the first
+        # read, so later epochs skip PNG decoding; the item is computed from them exactly as without it.
+        self._cache: dict[int, RawSample] | None = {} if cache else None
         self.split = split
         self.size: Size | None = _check_size(size)
         depth_codes.check_mode(depth_mode, max_range_m)
@@ -108,8 +112,15 @@ class RGBDDataset(Dataset):
         raw = read_depth(self.files[index].depth)
         return depth_codes.to_metres(raw, self.depth_scale_m(raw.dtype))
 
+    def _stored(self, index: int) -> RawSample:
+        if self._cache is None:
+            return self.read(index)
+        if index not in self._cache:
+            self._cache[index] = self.read(index)
+        return self._cache[index]
+
     def __getitem__(self, index: int) -> dict[str, Any]:
-        raw = self.read(index)
+        raw = self._stored(index)
         rgb = resize_rgb(raw.rgb.astype(np.float32) / np.float32(np.iinfo(raw.rgb.dtype).max), self.size)
         depth = depth_codes.normalise(
             resize_nearest(raw.depth, self.size),

@@ -10,6 +10,7 @@
       depth_scale_m: null               (metres per depth code; null = the layout's default)
       augment: null | {hflip: 0.5, scale: [0.75, 1.25], crop: true, brightness: 0.2, contrast: 0.2}
       limit: null | N                   (first N names of every split)
+      cache: false                      (keep decoded frames in memory: later epochs skip PNG decoding)
       num_workers: 0                    (read by the loader, ignored here)
 
 Augmentation applies only when `train` is true; evaluation data is never augmented.
@@ -37,6 +38,7 @@ _DATASET_KEYS = {
     "augment",
     "limit",
     "near_m",
+    "cache",
 }
 # Keys of the same section that belong to the loader, not the reader.
 LOADER_KEYS = {"num_workers", "pin_memory"}
@@ -64,4 +66,5 @@ def build_dataset(data_cfg: Mapping[str, Any], split: str, train: bool, *, seed:
         seed=seed,
         depth_scale_m=data_cfg.get("depth_scale_m"),
         near_m=data_cfg.get("near_m") or DEFAULT_NEAR_M,
+        cache=bool(data_cfg.get("cache")),
     )

@@ -3,7 +3,7 @@
 Config (the `train:` section of a resolved config):
 ```
 optimizer: {name: sgd|adamw|adam, lr, momentum, nesterov, weight_decay, betas, eps, no_decay_norm_bias}
-schedule:  {name: exponential, gamma}                                   # lr·γ^epoch, per epoch (reference)
+schedule:  {name: exponential, gamma, warmup_iters, warmup_ratio}     # lr·γ^epoch, per epoch (reference)
            {name: poly, power, warmup_iters | warmup_epochs, warmup_ratio, min_lr_ratio}   # per iteration
            {name: constant}
 ```
@@ -71,23 +71,23 @@ def lr_factor(cfg: Mapping[str, Any], iters_per_epoch: int, epochs: int) -> Call
     total = max(1, ipe * int(epochs))
     if name == "constant":
         return lambda it: 1.0
+    warm = int(cfg.get("warmup_iters") or 0) or int(cfg.get("warmup_epochs") or 0) * ipe
+    ratio = float(cfg.get("warmup_ratio", 1e-3))
     if name == "exponential":
         gamma = float(cfg.get("gamma", 0.95))
-        return lambda it: gamma ** (it // ipe)
+        return _warmed_up(lambda it: gamma ** (it // ipe), warm, ratio)
     if name == "poly":
         power = float(cfg.get("power", 0.9))
-        warm = int(cfg.get("warmup_iters") or 0) or int(cfg.get("warmup_epochs") or 0) * ipe
-        ratio = float(cfg.get("warmup_ratio", 1e-3))
         floor = float(cfg.get("min_lr_ratio", 0.0))
-
-        def poly(it: int) -> float:
-            f = floor + (1.0 - floor) * max(0.0, 1.0 - it / total) ** power
-            if it < warm:  # linear warm-up from ratio·f to f (mmseg's "linear" warm-up)
-                f *= ratio + (1.0 - ratio) * it / warm
-            return f
-
-        return poly
+        return _warmed_up(lambda it: floor + (1.0 - floor) * max(0.0, 1.0 - it / total) ** power, warm, ratio)
     raise LusegError(f"train.schedule.name {name!r}: expected exponential, poly or constant")
+
+
+def _warmed_up(factor: Callable[[int], float], warm: int, ratio: float) -> Callable[[int], float]:
+    """`factor` with a linear warm-up over the first `warm` iterations from ratio·f to f (mmseg's "linear")."""
+    if warm <= 0:
+        return factor
+    return lambda it: factor(it) * (ratio + (1.0 - ratio) * it / warm if it < warm else 1.0)
 
 
 def build_scheduler(

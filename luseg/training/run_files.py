@@ -13,6 +13,7 @@ import torch
 
 from luseg.distributed import Dist
 from luseg.runs import Run, environment, read_json, write_json
+from luseg.training.stopping import stop_record
 
 # What the run store writes into a run folder (besides the checkpoints/ and eval/ folders).
 ARTEFACTS = ("DONE", "config.yaml", "env.json", "metrics.jsonl", "timing.json", "viz.rrd")
@@ -61,6 +62,7 @@ def write_timing(run: Run, d: Dist, cfg: Mapping[str, Any]) -> None:
             "val_seconds_per_epoch": sum(r["seconds"]["val"] for r in records) / max(len(records), 1),
             "train_images_per_s": sum(r["images"] for r in records) / max(train_s, 1e-9),
             "epochs": len(records),
+            "stopped": stop_record(cfg["train"], records),
             "batch_size": cfg["train"]["batch_size"],
             "size": cfg["data"].get("size"),
             "precision": cfg["train"].get("precision", "fp32"),

@@ -55,6 +55,7 @@ from luseg.training.interrupts import TrainingInterrupted, deferred_interrupts, 
 from luseg.training.optim import build_optimizer, build_scheduler
 from luseg.training.reproducibility import configure_determinism, seed_everything, thread_count
 from luseg.training.run_files import wipe, write_start, write_timing
+from luseg.training.stopping import PlateauRule, plateau_gain, val_curve
 from luseg.training.teacher import needs_teacher, stage1_config, stage1_run, teacher_from_run, with_teacher
 
 Callback = Callable[[dict[str, Any]], None]
@@ -190,8 +191,9 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
     if run.last.is_file():
         load_last(run, d, s.stateful(), state)
         if d.main:
-            run.write_metrics([r for r in run.read_metrics() if r["epoch"] <= state.epoch])
             print(f"resuming {run.path} after epoch {state.epoch}/{epochs}", file=sys.stderr)
+    history = _kept_history(run, d, state.epoch)
+    rule = PlateauRule.from_config(tcfg)
     if d.world > 1:
         s.net = torch.nn.parallel.DistributedDataParallel(
             s.model,
@@ -205,7 +207,7 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
         disable=not d.main, dynamic_ncols=True, mininterval=0.5, unit="it",
     )  # fmt: skip
     try:
-        while state.epoch < epochs:
+        while state.epoch < epochs and not (rule and rule.reached(history)):
             if stop_after is not None and state.epoch >= int(stop_after):
                 bar.close()
                 if d.main:
@@ -222,9 +224,12 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
             result.update(val=counts.total.compute(), val_seconds=time.perf_counter() - start)
             with deferred_interrupts():  # a signal while saving waits until the epoch is on disk
                 record = end_epoch(run, s, state, result)
+            history.append(float(record["val"]["mIoU"]))
             if d.main:
                 bar.write(_epoch_line(record, epochs), file=sys.stderr)
         bar.close()
+        if d.main and rule and state.epoch < epochs:
+            print(_plateau_line(rule, history), file=sys.stderr)
         _finish(cfg, run, s)
     except KeyboardInterrupt:
         bar.close()
@@ -241,6 +246,27 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
         bar.close()  # so the error line that follows stands on its own line
         raise
     return run.path
+
+
+def _kept_history(run: Run, d: Dist, epochs_done: int) -> list[float]:
+    """Validation mIoU of the epochs the checkpoint holds; metrics.jsonl is cut back to them.
+
+    A kill between an epoch's metrics line and its last.pt leaves a line that the resumed run will
+    write again, so the file is cut (atomically) to the epochs last.pt holds before training goes on.
+    """
+    records = run.read_metrics()
+    kept = [r for r in records if r["epoch"] <= epochs_done]
+    if d.main and len(kept) != len(records):
+        run.write_metrics(kept)
+    return val_curve(kept)
+
+
+def _plateau_line(rule: PlateauRule, history: list[float]) -> str:
+    gain = plateau_gain(history, rule.window)
+    return (
+        f"stopped after epoch {len(history)}: validation mIoU has plateaued (the last {rule.window} epochs "
+        f"gained {gain:+.2f} points over the best before them, below {rule.min_gain})"
+    )
 
 
 def _build(cfg: Mapping[str, Any], d: Dist) -> TrainSetup:
