@@ -1,7 +1,8 @@
 """Experiment configs: YAML files under `experiments/`, merged into one resolved dict per run.
 
 Resolution order (later wins), DESIGN §3.7:
-  1. `experiments/models/<model>.yaml` — its `model:` section (the registry config) and defaults;
+  1. `experiments/models/<model>.yaml` — its `model:` section (the registry config) and defaults; a
+     variant's YAML may start with `extends: <model>` and give only what differs (one level);
   2. the recipe the model YAML names under `recipes: {<recipe>: <file>}` (optimizer, schedule, epochs,
      loss weights, augmentation; `reference` follows each paper's code);
   3. `experiments/profiles/<profile>.yaml` (`smoke` / `cpu` / `paper`: image size, dataset size, epochs);
@@ -105,6 +106,24 @@ def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
     return out
 
 
+def load_model_spec(model_file: Path) -> dict[str, Any]:
+    """A model YAML; `extends: <model>` (one level) puts it over that model's YAML, so that a variant is
+    written as its differences only (deep merge: a mapping merges key by key, any other value replaces)."""
+    spec = load_yaml(model_file)
+    parent = spec.pop("extends", None)
+    if parent is None:
+        return spec
+    parent_file = model_file.parent / f"{parent}.yaml"
+    if not isinstance(parent, str) or "/" in parent or not parent_file.is_file():
+        raise LusegError(
+            f"{model_file}: extends {parent!r}, which is not a model config in {model_file.parent}"
+        )
+    base = load_yaml(parent_file)
+    if "extends" in base:
+        raise LusegError(f"{model_file}: extends {parent!r}, which extends another model (one level only)")
+    return merge(base, spec)
+
+
 def profile_recipe(profile: str, experiments: Path = EXPERIMENTS) -> str:
     """The recipe a profile trains with when none is named: its `recipe:` key, else `reference`."""
     path = experiments / "profiles" / f"{profile}.yaml"
@@ -123,7 +142,7 @@ def resolve(
     if not model_file.exists():
         known = sorted(p.stem for p in (experiments / "models").glob("*.yaml"))
         raise LusegError(f"no model config {model_file} (known: {', '.join(known)})")
-    spec = load_yaml(model_file)
+    spec = load_model_spec(model_file)
     recipes = spec.pop("recipes", {}) or {}
     per_profile = spec.pop("profiles", {}) or {}
     profile_file = experiments / "profiles" / f"{profile}.yaml"

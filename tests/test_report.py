@@ -1,4 +1,4 @@
-"""Tables I–V from run artefacts (luseg.report; issue 6 item 3, DESIGN §3.8).
+"""Tables I–V from run artefacts (luseg.report).
 
 The golden test rebuilds the tables from the fixture runs folder tests/fixtures/runs (written by
 tests/make_report_fixture.py) and compares them byte for byte with tests/fixtures/expected/. The other
@@ -63,6 +63,11 @@ def table_row(markdown: str, label: str) -> list[str]:
         if cells and cells[0] == label:
             return cells
     raise AssertionError(f"no row {label!r}")
+
+
+def table_cell(markdown: str, label: str, title: str) -> str:
+    """The cell of row `label` under the column titled `title` (our table: the first one in the text)."""
+    return table_row(markdown, label)[table_row(markdown, "Method").index(title)]
 
 
 # --- golden files ------------------------------------------------------------------------------------
@@ -130,12 +135,12 @@ def test_headers_state_profile_dataset_seeds_hardware_date_and_rules(tmp_path):
                  "2025-06-01 to 2025-06-02", "nanmean over the", "best validation mIoU"):  # fmt: skip
         assert text in header, text
     md = tables["main"].markdown()
-    ours, paper = md.split("## Published numbers")
-    assert (
-        "88.35" not in ours
-        and "| LuSeg       |             88.35 |             97.23 |             92.79 |" in paper
+    ours, paper = md.split("## The paper's numbers")
+    luseg = (
+        "| LuSeg       |   94.12 |   88.35 |  93.81 |   98.91 |   97.23 |  98.59 | 96.52 | 92.79 | 96.20 |"
     )
-    assert "not given in spec" in paper
+    assert "88.35" not in ours and luseg in paper
+    assert "ImageNet-pretrained, 480×640 inputs" in paper and "not given" not in md
     tables, _ = build_tables(FIXTURE, tmp_path / "reports", "smoke", timestamp="2030-01-01")
     assert "- Date: 2030-01-01" in tables["main"].markdown()
 
@@ -146,9 +151,10 @@ def test_ablation_runtime_column_matches_bench_rows_by_model_and_size(tmp_path):
     bench = json.loads((FIXTURE / "runtime" / "bench-smoke.json").read_text())
     fp32 = {b["model"]: b["median_ms"] for b in bench if b["precision"] == "fp32"}
     assert "Latency ms (cpu, fp32, batch 1)" in md
-    assert table_row(md, "Depth only")[-1] == f"{fp32['luseg_depth']:.2f}"
-    assert table_row(md, "RGB only")[-1] == f"{fp32['luseg_rgb']:.2f}"
-    assert table_row(md, "RGB+depth, no CDFM (λ = 0)")[-1] == f"{fp32['luseg']:.2f}"
+    latency = "Latency ms (cpu, fp32, batch 1)"
+    assert table_cell(md, "Depth only", latency) == f"{fp32['luseg_depth']:.2f}"
+    assert table_cell(md, "RGB only", latency) == f"{fp32['luseg_rgb']:.2f}"
+    assert table_cell(md, "RGB+depth, no CDFM (λ = 0)", latency) == f"{fp32['luseg']:.2f}"
     # The RGB-only and LuSeg rows live in main/ (shared runs), found by run id.
     assert "10 finished runs of the 10" in md
 
@@ -162,10 +168,11 @@ def test_no_npo_runs_and_no_bench_rows_say_so(tmp_path):
     shutil.rmtree(runs / "runtime")
     tables, _ = build_tables(runs, tmp_path / "reports", "smoke")
     npo = tables["npo"].markdown()
-    assert "No NPO runs exist yet" in npo and "--npo-root" in npo and "83.88" in npo
+    assert "No NPO runs exist yet" in npo and "--npo-root" in npo and "83.74" in npo  # the paper's InconSeg
+    assert "Ordering agreement" not in npo  # no NPO rows of ours to order
     runtime = tables["runtime"].markdown()
     assert "no GPU numbers exist yet" in runtime and "No bench rows yet" in runtime
-    assert table_row(tables["ablation"].markdown(), "Depth only")[-1] == "not measured"
+    assert table_cell(tables["ablation"].markdown(), "Depth only", "Latency ms") == "not measured"
 
 
 def test_gpu_rows_from_reports_bench_get_their_own_column(tmp_path):
@@ -181,8 +188,9 @@ def test_gpu_rows_from_reports_bench_get_their_own_column(tmp_path):
     )
     ablation = tables["ablation"].markdown()
     assert "Latency ms (cuda, fp32, batch 1)" in ablation
-    assert table_row(ablation, "RGB+depth+CDFM (LuSeg)")[-2:] == ["22.50", "3.25"]
-    assert table_row(ablation, "Depth only")[-2:] == ["29.50", "not measured"]
+    cpu, cuda = "Latency ms (cpu, fp32, batch 1)", "Latency ms (cuda, fp32, batch 1)"
+    assert [table_cell(ablation, "RGB+depth+CDFM (LuSeg)", t) for t in (cpu, cuda)] == ["22.50", "3.25"]
+    assert [table_cell(ablation, "Depth only", t) for t in (cpu, cuda)] == ["29.50", "not measured"]
     (out / "bench" / "bad.json").write_text("{not json")
     with pytest.raises(LusegError, match=r"bad\.json"):
         build_tables(FIXTURE, out, "smoke")

@@ -66,7 +66,9 @@ def test_a_run_stops_on_its_plateau_records_why_and_resumes_to_the_same_decision
     part = Run(train(sliced, tmp_path / "sliced", experiments=experiments))
     assert not part.is_done() and len(part.read_metrics()) == 1
     train(cfg, part.path, experiments=experiments)
-    assert part.is_done() and [r["val"] for r in part.read_metrics()] == [r["val"] for r in straight.read_metrics()]
+    assert part.is_done() and [r["val"] for r in part.read_metrics()] == [
+        r["val"] for r in straight.read_metrics()
+    ]
     assert state_dicts_equal(load(part.last)["model"], load(straight.last)["model"])
 
 

@@ -1,21 +1,24 @@
 """Table IV: the ablation (modalities, CDFM, contrast source) with each row's runtime and the CDFM effect.
 
 The metric columns are those of `metric_table`; the latency columns are the fp32, batch-1 median of the
-`luseg bench` row with the row's model and input size, one column per device; the CDFM effect is
-mIoU(λ = 1) − mIoU(λ = 0), paired by seed (same Stage I teacher), with a paired terrain bootstrap.
+`luseg bench` row with the row's model and input size, one column per device; the delta columns compare
+each row with the reference row (`luseg.report.deltas`). The CDFM effect is mIoU(λ = 1) − mIoU(λ = 0),
+paired by seed (same Stage I teacher), with the two-level interval, the Student t interval, the
+terrain-only interval and the per-seed values, beside the strength of the Stage I teacher itself.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 from luseg.report.bench_rows import BenchRow, config_size
 from luseg.report.collect import Collection, Row
 from luseg.report.contents import ABLATION_METRICS
+from luseg.report.deltas import STAGE_ONE, Diff, add_delta_columns, is_default_luseg, is_lambda_zero, signed
 from luseg.report.metric_table import metric_table
-from luseg.report.stats import paired_miou_difference
-from luseg.report.table import Column, Table, num, to_float
+from luseg.report.stats import mean_std, paired_miou_difference
+from luseg.report.table import Column, Table, mean_std_text, num, to_float
+from luseg.report.training_length import training_values
 
 RUNTIME_NOTE = (
     "- Runtime: median latency of the `luseg bench` row with the row's model config and input size "
@@ -28,10 +31,11 @@ def ablation_table(collection: Collection, bench: Sequence[BenchRow], timestamp:
     table = metric_table("ablation", collection, timestamp, ABLATION_METRICS)
     if table is None:
         return None
-    rows, _ = collection.rows("ablation")
+    rows, manifest = collection.rows("ablation")
     add_latency_columns(table, rows, bench, collection.profile)
     table.notes.append(RUNTIME_NOTE)
-    table.notes.extend(cdfm_note(rows))
+    diffs = add_delta_columns(table, rows, manifest)
+    table.notes.extend(cdfm_note(rows, diffs))
     return table
 
 
@@ -60,28 +64,48 @@ def _latency_cell(value: float | None) -> str:
 
 def _cdfm_rows(rows: Sequence[Row]) -> tuple[Row | None, Row | None]:
     """The ablation's LuSeg row (λ > 0, contrast source depth) and its λ = 0 row."""
-
-    def model_cfg(row: Row) -> dict[str, Any]:
-        return (row.config or {}).get("model") or {}
-
-    lusegs = [r for r in rows if r.model == "luseg" and r.runs]
-    on = next((r for r in lusegs if model_cfg(r).get("contrastive_weight", 1.0) > 0
-               and model_cfg(r).get("contrast_source", "depth") == "depth"), None)  # fmt: skip
-    off = next((r for r in lusegs if model_cfg(r).get("contrastive_weight") == 0), None)
+    lusegs = [r for r in rows if r.runs]
+    on = next((r for r in lusegs if is_default_luseg(r)), None)
+    off = next((r for r in lusegs if is_lambda_zero(r)), None)
     return on, off
 
 
-def cdfm_note(rows: Sequence[Row]) -> list[str]:
-    """The note answering "does CDFM help here?": paired difference with its interval (none without a pair)."""
+def cdfm_note(rows: Sequence[Row], diffs: Sequence[Diff | None]) -> list[str]:
+    """The note answering "does CDFM help here?": the paired difference with its intervals and per-seed
+    values, and how strong the Stage I teacher both rows learn from is (none without a pair)."""
     on, off = _cdfm_rows(rows)
-    diff = paired_miou_difference(on.runs, off.runs) if on and off else None
-    if diff is None:
+    diff = next((d for row, d in zip(rows, diffs, strict=True) if row is on), None) if on and off else None
+    fixed_seeds = paired_miou_difference(on.runs, off.runs) if diff is not None else None
+    if diff is None or fixed_seeds is None:
         return []
-    per_seed = ", ".join(f"{100 * d:+.2f}" for d in diff["per_seed"])
+    per_seed = ", ".join(signed(100 * d) for d in diff["per_seed"])
+    n = len(diff["per_seed"])
+    t_text = (
+        f"{signed(100 * diff['t_low'])} to {signed(100 * diff['t_high'])} "
+        f"(n − 1 = {n - 1} degree{'' if n == 2 else 's'} of freedom)"
+        if n > 1
+        else "n/a (one seed)"
+    )
     return [
         f"- **CDFM effect** (mIoU of `{on.label}` − `{off.label}`, paired by seed and Stage I teacher, seeds "
-        f"{' '.join(map(str, diff['seeds']))}): **{100 * diff['point']:+.2f}** points, 95% CI "
-        f"{100 * diff['low']:+.2f} to {100 * diff['high']:+.2f} (paired bootstrap over {diff['n_groups']} test "
-        f"terrains or untagged images, {diff['n_boot']} resamples; per seed {per_seed}). The interval covers which "
-        "terrains the test split holds; the per-seed values show the training noise."
+        f"{' '.join(map(str, diff['seeds']))}): **{signed(100 * diff['point'])}** points, 95% CI "
+        f"{signed(100 * diff['low'])} to {signed(100 * diff['high'])} (two-level paired bootstrap: the seeds, "
+        f"then {diff['n_groups']} test terrains or untagged images, {diff['n_boot']} resamples; the interval of "
+        f"the Δ columns); Student t interval over the per-seed differences {t_text}; per seed {per_seed}. With "
+        f"the seeds held fixed (test terrains only) the interval would be {signed(100 * fixed_seeds['low'])} to "
+        f"{signed(100 * fixed_seeds['high'])}. {teacher_text(rows)}"
     ]
+
+
+def teacher_text(rows: Sequence[Row]) -> str:
+    """How good the Stage I teacher is: the RGB-only row is exactly the `luseg_rgb` teacher runs."""
+    teachers = next((r for r in rows if r.model == STAGE_ONE and r.runs), None)
+    if teachers is None:
+        return f"Stage I teacher: no `{STAGE_ONE}` row with finished runs in this table."
+    mean, std, _n = mean_std(run.metrics().get("mIoU") for run in teachers.runs)
+    epochs = training_values(teachers)["epochs"]
+    return (
+        f"Stage I teacher (`{teachers.label}`, the {STAGE_ONE} runs both rows learn from; seeds "
+        f"{' '.join(map(str, teachers.seeds))}): test mIoU {mean_std_text(100 * mean, 100 * std)}, "
+        f"{num(epochs, '.1f')} epochs trained (mean)."
+    )

@@ -1,5 +1,5 @@
 """Tables I–V from a runs folder: each table's builder, a clear placeholder where runs are missing,
-and the published block under every table."""
+the line saying how far our ordering agrees with the paper's, and the paper's block under every table."""
 
 from __future__ import annotations
 
@@ -9,8 +9,11 @@ from pathlib import Path
 from luseg.report.ablation import ablation_table
 from luseg.report.bench_rows import bench_files, load_bench
 from luseg.report.collect import Collection
-from luseg.report.contents import ABLATION_METRICS, METRICS, TABLES, TITLES
+from luseg.report.contents import TABLES, TITLES
+from luseg.report.deltas import paper_ablation_rows
+from luseg.report.header import dataset_name
 from luseg.report.metric_table import metric_table
+from luseg.report.ordering import ordering_line
 from luseg.report.per_scene import per_scene_table
 from luseg.report.published import published_block
 from luseg.report.runtime import runtime_table
@@ -37,9 +40,13 @@ def build_tables(
         or _no_runs("ablation", collection.profile),
         "runtime": runtime_table(collection.profile, bench_rows, files, timestamp),
     }
+    ablation_rows, ablation_manifest = collection.rows("ablation")
+    block = "NPO" if dataset_name(ablation_manifest, ablation_rows) == "NPO" else "LunarSeg"
     for name, table in tables.items():
-        metrics = ABLATION_METRICS if name == "ablation" else METRICS
-        table.published = published_block(name, table.methods, metrics)
+        line = ordering_line(name, table, paper_ablation_rows(ablation_rows), block)
+        if line is not None:
+            table.notes.append(line)
+        table.published = published_block(name)
     return {name: tables[name] for name in TABLES}, collection
 
 
@@ -59,7 +66,7 @@ def _no_runs(name: str, profile: str) -> Table:
 def _no_npo(profile: str) -> Table:
     text = (
         "No NPO runs exist yet. NPO cannot be downloaded from the project's machines; with a copy of the release "
-        "(layout: left/, depth/, labels/, train.txt, validation.txt, test.txt; DESIGN §3.1) run\n\n"
+        "(layout: left/, depth/, labels/, train.txt, validation.txt, test.txt) run\n\n"
         f"    luseg sweep experiments/sweeps/npo.yaml --profile {profile} --npo-root /path/to/NPO\n\n"
         "and rebuild this report (`luseg report`)."
     )

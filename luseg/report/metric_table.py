@@ -2,8 +2,9 @@
 
 A cell is the mean ± sample std over the row's seeds of the metric recomputed from each run's confusion
 counts (`RunInfo.metrics`); the mIoU 95 % interval is the terrain bootstrap of the seed-pooled counts
-(`luseg.report.stats`). The helpers for a row's frame values and Markdown columns are shared with the
-per-scene table.
+(`luseg.report.stats`); `epochs` and `plateau_gain` say how long the runs trained
+(`luseg.report.training_length`). The helpers for a row's frame values and Markdown columns are shared
+with the per-scene table.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ from luseg.report.contents import METRICS, TITLES
 from luseg.report.header import dataset_name, header_block
 from luseg.report.stats import BOOT_SEED, N_BOOT, mean_std, miou_ci, n_terrains
 from luseg.report.table import Column, Table, interval_text, mean_std_column, text_column
+from luseg.report.training_length import CSV_FORMATS, EPOCHS, PLATEAU_GAIN, training_values, windows_line
+from luseg.report.training_length import NAMES as TRAINING_NAMES
 
 Metrics = Sequence[tuple[str, str]]  # (metric key, column title)
 
@@ -70,21 +73,25 @@ def metric_table(
         *metric_names(metrics),
         "miou_ci_low",
         "miou_ci_high",
+        *TRAINING_NAMES,
         "runs",
     ]
     records = []
     for row in rows:
         low, high = miou_ci(row.runs) if row.runs else (math.nan, math.nan)
         records.append({**row_values(row), **metric_values(row, metrics), "miou_ci_low": 100 * low,
-                        "miou_ci_high": 100 * high, "runs": [r.run_id for r in row.runs]})  # fmt: skip
+                        "miou_ci_high": 100 * high, **training_values(row),
+                        "runs": [r.run_id for r in row.runs]})  # fmt: skip
     columns = [METHOD, SEEDS]
     for key, title in metrics:
         columns.append(mean_std_column(title, key))
         if key == "mIoU":
             columns.append(MIOU_CI)
-    header = header_block(collection.profile, rows, manifest, timestamp, [_interval_note(rows)])
+    columns += [EPOCHS, PLATEAU_GAIN]
+    extra = [_interval_note(rows), windows_line(rows)]
+    header = header_block(collection.profile, rows, manifest, timestamp, extra)
     title = f"{TITLES[table]}: {dataset_name(manifest, rows)} test split"
-    return Table.of(table, title, header, names, records, columns=columns)
+    return Table.of(table, title, header, names, records, columns=columns, csv_formats=dict(CSV_FORMATS))
 
 
 def _interval_note(rows: Sequence[Row]) -> str:

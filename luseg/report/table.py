@@ -4,7 +4,8 @@ A table's `frame` holds one row per table row and one column per CSV column, eac
 (metrics in percent, times in ms, sizes in pixels, seeds and run ids as lists). The CSV is the frame
 with four decimals (`csv_formats` overrides a column's format); the Markdown view is a list of
 `Column`s, each turning a frame row into one cell of a padded GitHub table (mean ± std, intervals,
-"n/a" for a missing value). Output is byte-stable: fixed float formats, rows in the order given.
+"n/a" for a missing value; a `|` in a cell escaped, line breaks as spaces). Output is byte-stable: fixed
+float formats, rows in the order given.
 """
 
 from __future__ import annotations
@@ -89,8 +90,17 @@ def mean_std_column(title: str, key: str) -> Column:
     return Column(title, lambda r: mean_std_text(r[f"{key}_mean"], r[f"{key}_std"]))
 
 
+def markdown_cell(value: Any) -> str:
+    """A value as the text of one Markdown cell: a `|` escaped, so it cannot end the cell early, and line
+    breaks turned into spaces, so it cannot end the row (labels come from sweep files and configs)."""
+    text = str(value).replace("\r\n", " ").replace("\n", " ").replace("\r", " ")
+    return text.replace("|", "\\|")
+
+
 def markdown_table(header: Sequence[str], rows: Sequence[Sequence[str]], left: Sequence[int] = (0,)) -> str:
     """A padded GitHub Markdown table: the `left` columns are left-aligned, the others right-aligned."""
+    header = [markdown_cell(h) for h in header]
+    rows = [[markdown_cell(c) for c in r] for r in rows]
     widths = [max([len(str(h)), 3, *(len(str(r[i])) for r in rows)]) for i, h in enumerate(header)]
 
     def line(cells: Sequence[str]) -> str:
@@ -143,8 +153,13 @@ class Table:
         self, name: str, values: Sequence[Any], column: Column, csv_format: str | None = None
     ) -> None:
         """Append a frame column (one value per row) and its Markdown column."""
-        self.frame[name] = pd.Series(list(values), index=self.frame.index, dtype=object)
+        self.add_values(name, values, csv_format)
         self.columns.append(column)
+
+    def add_values(self, name: str, values: Sequence[Any], csv_format: str | None = None) -> None:
+        """Append a frame column (one value per row) that is in the CSV only, or that Markdown columns
+        added separately read."""
+        self.frame[name] = pd.Series(list(values), index=self.frame.index, dtype=object)
         if csv_format:
             self.csv_formats[name] = csv_format
 
