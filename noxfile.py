@@ -65,7 +65,7 @@ def ddp_smoke(session: nox.Session) -> None:
     data, run = tmp / "toy", tmp / "runs" / "ddp" / "luseg_rgb"
     env = {"OMP_NUM_THREADS": "1"}
     torchrun = ("torchrun", "--standalone", "--nproc-per-node", "2")
-    session.run("python", "-m", "luseg.training.ddp_check", "make-data", str(data))
+    session.run("python", "tools/ddp_check.py", "make-data", str(data))
     session.run(
         *torchrun,
         "-m",
@@ -86,7 +86,7 @@ def ddp_smoke(session: nox.Session) -> None:
         env=env,
     )
     session.run(*torchrun, "-m", "luseg.cli", "evaluate", str(run), "--split", "test", env=env)
-    session.run("python", "-m", "luseg.training.ddp_check", "verify", str(run), env=env)
+    session.run("python", "tools/ddp_check.py", "verify", str(run), env=env)
 
 
 @nox.session(default=False)

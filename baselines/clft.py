@@ -52,6 +52,7 @@ from luseg.errors import LusegError
 from luseg.losses import segmentation_loss
 from luseg.models.registry import register_model
 from luseg.nn.vit import PATCH, VisionTransformer, build_vit, default_hooks
+from luseg.nn.weights import ReferenceCheckpoint, Rename
 
 SCALES = (4, 8, 16, 32)  # Reassemble stage factors, shallowest first (config `reassembles`)
 RGB_NORMS = {"half": ((0.5,) * 3, (0.5,) * 3), "imagenet": ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))}
@@ -178,7 +179,20 @@ class HeadSeg(nn.Module):
         return self.head[4](self.head[3](self.head[2](x)))
 
 
-@register_model("clft", label="CLFT", order=20)
+# The authors' released state_dict (`luseg import-weights`): the timm ViT under `transformer_encoders.`, the
+# decoder under CLFT's own module names. The reference runs timm's final norm and 1000-class head and
+# discards their output, so they are skipped; its ViT saw only the LiDAR tensor, hence `as_coded`.
+REFERENCE = ReferenceCheckpoint(
+    "Claud1234/CLFT clft/clft.py CLFT (model_state_dict)",
+    renames=(Rename("vit.", "transformer_encoders.", "the timm ViT backbone (timm key names below it)"),),
+    unused=("transformer_encoders.norm.", "transformer_encoders.head."),
+    unused_why="timm's final LayerNorm and 1000-class head: run by the reference, output discarded",
+    shape_keys=("variant", "vit_depth", "resample_dim", "img_size"),
+    defaults={"model": {"as_coded": True}},
+)
+
+
+@register_model("clft", label="CLFT", order=20, reference=REFERENCE)
 class CLFT(nn.Module):
     """CLFT-{tiny,small,base,large}; the paper's CLFT-Base is `variant: base` (spec §3.2)."""
 

@@ -45,6 +45,7 @@ from luseg.losses import cross_entropy, segmentation_loss
 from luseg.models.registry import register_model
 from luseg.nn.blocks import UpBlock, check_input_size, conv3x3
 from luseg.nn.resnet import attach_encoder, build_resnet, encode, out_channels
+from luseg.nn.weights import ReferenceCheckpoint, Rename
 
 STEM_SKIP_WIDTH = 128
 OUTPUT_NAMES = ("logits_depth", "logits", "pre1", "res1", "pre2", "res2", "pre3", "res3")
@@ -88,7 +89,31 @@ class ResidualGuidedFusion(nn.Module):
         return pre, res, fused
 
 
-@register_model("inconseg", label="InconSeg", order=30)
+def _reference_renames() -> tuple[Rename, ...]:
+    """RGF (reference FusionV10): our descriptive conv names vs the reference's; the rest maps to itself."""
+    out = []
+    for n in (3, 2):  # C ≠ K: the two C→K convs exist only here (identities in fusion1)
+        out += [
+            Rename(f"fusion{n}.pre_conv.", f"fusion{n}.rgbsegconv.", "RGB pre-segmentation, conv1×1 C→K of r"),
+            Rename(f"fusion{n}.comp_conv.", f"fusion{n}.depthsegconv.", "conv1×1 C→K of the difference d − r"),
+        ]  # fmt: skip
+    for n in (3, 2, 1):
+        out += [
+            Rename(f"fusion{n}.res_conv.", f"fusion{n}.feature_conv1.", "residual conv3×3 K→K (res = s + conv(s))"),
+            Rename(f"fusion{n}.fuse.", f"fusion{n}.fusion_conv.", "conv1×1 3C→C over [r, r⊙fb, fb]"),
+        ]  # fmt: skip
+    return tuple(out)
+
+
+# The authors' released state_dict (`luseg import-weights`).
+REFERENCE = ReferenceCheckpoint(
+    "lab-sun/InconSeg model/InconSeg.py InconSeg",
+    renames=_reference_renames(),
+    shape_keys=("encoder_depth", "logits_bn_relu"),
+)
+
+
+@register_model("inconseg", label="InconSeg", order=30, reference=REFERENCE)
 class InconSeg(nn.Module):
     """Two encoders, two decoders, depth→RGB fusion in the decoder (baselines.md §1)."""
 

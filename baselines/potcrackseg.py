@@ -45,6 +45,7 @@ from luseg.errors import LusegError
 from luseg.losses import cross_entropy, segmentation_loss
 from luseg.models.registry import register_model
 from luseg.nn.mit import MixTransformer, build_mit, linear_drop_path_rates, mit_config
+from luseg.nn.weights import ReferenceCheckpoint, Rename
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -281,7 +282,44 @@ class FusedDecoderHead(nn.Module):
         }
 
 
-@register_model("potcrackseg", label="PotCrackSeg", order=10)
+def _reference_renames() -> tuple[Rename, ...]:
+    """One dual encoder + flat head names in the reference, nested modules here."""
+    out = [
+        Rename("encoder_rgb.", "backbone.", "RGB MiT stream = the dual encoder's un-prefixed layers"),
+        Rename("encoder_depth.patch_embed", "backbone.extra_patch_embed", "depth MiT stream = its extra_ copies"),
+        Rename("encoder_depth.block", "backbone.extra_block", "depth MiT stream = its extra_ copies"),
+        Rename("encoder_depth.norm", "backbone.extra_norm", "depth MiT stream = its extra_ copies"),
+    ]  # fmt: skip
+    for x in ("rgb", "depth"):
+        head, drc = f"decode_head.head_{x}.", f"decode_head.drc.{x}."
+        out += [
+            Rename(f"{head}linear_c.{i}.", f"decode_head.linear_c{i + 1}_{x}.proj.", f"stage-{i + 1} Linear C→E")
+            for i in range(4)
+        ]  # fmt: skip
+        out += [
+            Rename(f"{head}linear_fuse.", f"decode_head.linear_fuse_{x}.", "conv1×1 4E→E + BN of the MLP head"),
+            Rename(f"{head}linear_pred.", f"decode_head.linear_pred_{x}.", "conv1×1 E→K = P_X"),
+            Rename(f"{drc}missing.", f"decode_head.DRC.{x}_segconv.", "DRC: M_X = conv1×1 E→K of the trunk"),
+            Rename(f"{drc}refine.0.", f"decode_head.DRC.{x}_comple_conv1.", "DRC: conv3×3 K→K of M_X"),
+            Rename(f"{drc}refine.1.", f"decode_head.DRC.{x}_comple_bn1.", "DRC: its BN"),
+            Rename(f"{drc}fuse.", f"decode_head.DRC.{x}_comple_fusion_conv1.", "DRC: conv1×1 2K→K [P_X, Comp_X]"),
+        ]  # fmt: skip
+    out += [
+        Rename("decode_head.trunk.", "decode_head.linear_fusion.", "fusion trunk conv1×1 4E→E + BN"),
+        Rename("vote.", "voting.", "voting conv3×3 2K→K = the final logits"),
+    ]
+    return tuple(out)
+
+
+# The authors' released state_dict (`luseg import-weights`); MiT's fused `kv` Linear is fused here too.
+REFERENCE = ReferenceCheckpoint(
+    "lab-sun/PotCrackSeg model/mysegformer/PotCrackSeg.py EncoderDecoder (dual_segformer MiT)",
+    renames=_reference_renames(),
+    shape_keys=("backbone", "embed_dim"),
+)
+
+
+@register_model("potcrackseg", label="PotCrackSeg", order=10, reference=REFERENCE)
 class PotCrackSeg(nn.Module):
     """PotCrackSeg-XB: `backbone` b0…b5 (paper variants; train.py default b2) or the non-paper `tiny`."""
 

@@ -1,4 +1,14 @@
-"""Shared test setup: one intra-op thread, parameter counting, simulator frames made once per session."""
+"""Shared test setup: one intra-op thread, parameter counting, simulator frames made once per session.
+
+Two runs of the suite:
+
+    pytest -m "not slow"     the quick run: everything but the tests marked `slow` (those that train to
+                             a result or render, more than a few seconds each); what to run while editing
+    pytest                   everything, the slow tests included (CI, before a merge)
+
+Helpers shared by several test modules live beside them: `conftest.py` (here), `dataset_files.py` (tiny
+PNG datasets in both layouts) and `make_report_fixture.py` (the golden report's run folders).
+"""
 
 from __future__ import annotations
 
@@ -177,9 +187,9 @@ def random_weight_run(tmp_path, n_train: int, n_test: int, size: tuple[int, int]
     from luseg.atomic import atomic_torch_save
     from luseg.benchmark.synthetic import calibrate_batchnorm, random_batch
     from luseg.config import resolve
+    from luseg.data.toy import write_toy_dataset
     from luseg.models import build_model
     from luseg.runs import Run
-    from luseg.training.ddp_check import write_toy_dataset
 
     data = write_toy_dataset(tmp_path / "toy", n_train=n_train, n_val=1, n_test=n_test, size=size)
     overrides = {"data.root": str(data), "data.size": list(size), "data.limit": None}

@@ -8,7 +8,7 @@ import zlib
 
 import numpy as np
 import pytest
-from test_data_util import H, W, file_of, make_dataset, sample_arrays, write_png
+from dataset_files import H, W, file_of, make_dataset, sample_arrays, write_png
 
 import luseg.cli as cli
 from luseg.data import NPO, LunarSeg, check_dataset

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from test_data_util import file_of, make_dataset
+from dataset_files import file_of, make_dataset
 
 from luseg.data import EpochSampler, LunarSeg, collate, make_loader, set_epoch
 from luseg.errors import DatasetError, LusegError

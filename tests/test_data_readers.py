@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from test_data_util import H, W, file_of, make_dataset, sample_arrays, write_png
+from dataset_files import H, W, file_of, make_dataset, sample_arrays, write_png
 
 from luseg.data import NPO, LunarSeg, build_dataset, check_item
 from luseg.data.lunarseg import splits_of

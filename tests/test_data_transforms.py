@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from test_data_util import file_of, make_dataset, write_png
+from dataset_files import file_of, make_dataset, write_png
 
 from luseg.data import Augment, LunarSeg, augment_rng
 from luseg.errors import LusegError

@@ -1,9 +1,9 @@
-"""Data-parallel training and evaluation with 2 CPU processes (gloo, file:// rendezvous; tooling §6.1).
+"""Data-parallel training and evaluation with 2 CPU processes (gloo, file:// rendezvous).
 
 `torch.multiprocessing.spawn` starts the ranks in-process (no port, no torchrun); each worker joins
 the group itself, so `luseg.distributed.setup()` picks up the existing group. The real torchrun path,
 `torchrun --standalone --nproc-per-node 2 -m luseg.cli train ...` then `... -m luseg.cli evaluate RUN`,
-is `nox -s ddp_smoke` (luseg/training/ddp_check.py).
+is `nox -s ddp_smoke` (tools/ddp_check.py).
 """
 
 from __future__ import annotations
@@ -25,11 +25,11 @@ from test_train import (
 )
 
 from luseg.data import build_dataset
+from luseg.data.toy import write_toy_dataset
 from luseg.distributed import Dist, eval_indices
 from luseg.evaluation.evaluate import count_split, load_run_model
 from luseg.metrics import SplitCounts
 from luseg.runs import Run
-from luseg.training.ddp_check import write_toy_dataset
 from luseg.training.trainer import train
 
 WORLD = 2

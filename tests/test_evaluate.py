@@ -1,4 +1,4 @@
-"""Evaluation, single-frame prediction and their CLI (luseg.evaluation): issue 4 item 7."""
+"""Evaluation, single-frame prediction and their CLI (luseg.evaluation)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from dataset_files import file_of, make_dataset
 from test_train import (
     restore_threads,  # noqa: F401 - autouse fixture: threads restored per test
     tiny_config,
@@ -17,11 +18,12 @@ from test_train import (
 from luseg import CLASS_COLORS
 from luseg.cli import main
 from luseg.data import build_dataset
+from luseg.data.toy import write_toy_dataset
 from luseg.errors import LusegError
 from luseg.evaluation.evaluate import evaluate_run, load_run_model, prepare_for_inference
+from luseg.evaluation.predict import frame_item
 from luseg.metrics import SplitCounts
 from luseg.runs import Run, read_json
-from luseg.training.ddp_check import write_toy_dataset
 from luseg.training.trainer import train
 
 
@@ -124,6 +126,31 @@ def test_predict_overlay_at_the_input_size(trained, tmp_path, capsys):
     assert "small.png: size 56x20 does not match" in capsys.readouterr().err
     assert main([*args, "--out", str(tmp_path / "pred.jpg")]) == 2
     assert "output must be a .png" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("layout", "depth_dtype", "settings"),
+    [
+        ("lunarseg", np.uint16, {"size": [8, 10], "depth_mode": "metric", "max_range_m": 10.0}),  # shrink
+        ("lunarseg", np.uint16, {"size": [24, 20], "depth_mode": "inverse", "near_m": 2.0}),  # enlarge
+        ("lunarseg", np.uint8, {"size": None, "depth_mode": "metric"}),  # 8-bit: the full-scale rule
+        ("npo", np.uint16, {"size": [12, 16], "depth_mode": "max"}),
+        ("npo", np.uint16, {"depth_mode": "metric", "depth_scale_m": 0.01}),
+    ],
+)
+def test_predict_prepares_a_frame_byte_for_byte_as_its_dataset(tmp_path, layout, depth_dtype, settings):
+    root = make_dataset(tmp_path / layout, layout, depth_dtype=depth_dtype)
+    data_cfg = {"dataset": layout, "root": str(root), **settings}
+    dataset = build_dataset(data_cfg, "test", train=False)
+    for index, name in enumerate(dataset.names):
+        rgb_png = file_of(root, layout, "rgb", name)
+        batch, _ = frame_item(rgb_png, file_of(root, layout, "depth", name), data_cfg)
+        item = dataset[index]
+        for key in ("rgb", "depth"):
+            assert batch[key][0].dtype == item[key].dtype and batch[key][0].shape == item[key].shape
+            assert batch[key][0].numpy().tobytes() == item[key].numpy().tobytes(), (key, name)
+        assert batch["label"][0].shape == item["label"].shape  # a frame has no ground truth: zeros
+        assert batch["name"] == [rgb_png.stem] and batch["dataset"] == [item["dataset"]] == [layout]
 
 
 def test_unknown_precision_and_missing_checkpoint(trained, tmp_path):

@@ -24,6 +24,7 @@ from conftest import TinyRGBD  # noqa: E402
 from luseg.atomic import atomic_torch_save  # noqa: E402
 from luseg.cli import main  # noqa: E402
 from luseg.config import resolve  # noqa: E402
+from luseg.data.toy import write_toy_dataset  # noqa: E402
 from luseg.evaluation.evaluate import inference_config  # noqa: E402
 from luseg.hardware import cpu_features  # noqa: E402
 from luseg.inference.onnx import run_logits, session  # noqa: E402
@@ -31,7 +32,6 @@ from luseg.interop import onnx_export  # noqa: E402
 from luseg.interop.onnx_export import export_run, sidecar  # noqa: E402
 from luseg.models.registry import build_model, register_model  # noqa: E402
 from luseg.runs import Run, read_json  # noqa: E402
-from luseg.training.ddp_check import write_toy_dataset  # noqa: E402
 
 SIZE = (32, 64)  # H, W: the smallest that every backbone's stride (32) and CLFT's patches (16) divide
 SMALL = {  # tiny, non-paper sizes: seconds on a CPU (as tests/test_import_weights.py)

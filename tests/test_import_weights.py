@@ -1,6 +1,6 @@
-"""`luseg import-weights` and `luseg predict --logits` (luseg/interop/import_weights.py, luseg/evaluation/predict.py; issue 12).
+"""`luseg import-weights` and `luseg predict --logits` (luseg/interop/import_weights.py, luseg/evaluation/predict.py).
 
-Paper size: the mapping tables cover the reference classes' state_dict keys (shared/fixtures/reference_keys,
+Paper size: the mapping tables (each model's registered `reference`, beside its builder) cover the reference classes' state_dict keys (shared/fixtures/reference_keys,
 ResNet-152 / MiT-B2) exactly, shape for shape, built on the meta device (no forward). Small sizes: our
 randomised model → reference names (the inverse mapping) → import → the same logits, bit for bit; the
 same through the CLI on real PNG files, with a DataParallel `module.` prefix inside {'state_dict': ...}.
@@ -21,11 +21,12 @@ import torch
 
 from luseg.cli import main
 from luseg.config import merge, resolve
+from luseg.data.toy import write_toy_dataset
 from luseg.evaluation.evaluate import inference_config, load_run_model
-from luseg.interop.import_weights import MAPPINGS, map_state, reference_names
+from luseg.interop.import_weights import reference_of
 from luseg.models.registry import build_model
+from luseg.nn.weights import load_state
 from luseg.runs import Run, read_json
-from luseg.training.ddp_check import write_toy_dataset
 
 _REPO = Path(__file__).resolve().parents[1]
 KEYS = next(
@@ -68,6 +69,10 @@ def small_model(name: str, seed: int = 0) -> torch.nn.Module:
     return model.eval()
 
 
+def reference_names(name: str, keys: list[str]) -> dict[str, str]:
+    return reference_of(name).reference_names(keys)
+
+
 def as_reference(name: str, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     """Our state_dict in the reference's names (the inverse of the import mapping)."""
     return {ref: state[ours].clone() for ours, ref in reference_names(name, list(state)).items()}
@@ -91,17 +96,18 @@ def test_mapping_covers_the_reference_keys_exactly_at_paper_size(name):
     table = reference_names(name, list(own))
     assert set(table.values()) <= set(ref), sorted(set(table.values()) - set(ref))[:3]
     assert all(list(own[k].shape) == ref[r] for k, r in table.items())
+    reference = reference_of(name)
     unused = sorted(set(ref) - set(table.values()))
-    assert all(k.startswith(MAPPINGS[name].unused) for k in unused)
-    # The real import path on tensors of the fixture's shapes (meta: names and shapes only).
+    assert all(k.startswith(reference.unused) for k in unused)
+    # The real import filter on tensors of the fixture's shapes (meta: names and shapes only).
     state = {k: torch.empty(s, device="meta") for k, s in ref.items()}
-    mapped, skipped = map_state(state, own, name, f"{name}.pth")
+    mapped, skipped = reference.filter(state, model), reference.skipped(state, list(own))
     assert sorted(skipped) == unused and set(mapped) == set(own)
     expected_unused = {"luseg": 5 * 43 + 24, "luseg_rgb": 2346 - 1175, "inconseg": 0, "potcrackseg": 0}
     assert len(unused) == expected_unused[name]
     if name in ("inconseg", "potcrackseg"):  # the models whose names differ: every rename is used
-        used = {r.ours for r in MAPPINGS[name].renames if any(k.startswith(r.ours) for k in own)}
-        assert used == {r.ours for r in MAPPINGS[name].renames}
+        used = {r.ours for r in reference.renames if any(k.startswith(r.ours) for k in own)}
+        assert used == {r.ours for r in reference.renames}
 
 
 @needs_keys
@@ -131,8 +137,8 @@ def test_reference_named_weights_give_our_logits(name):
               "clft": "transformer_encoders.blocks.0.attn.qkv.weight"}.get(name)  # fmt: skip
     assert marker is None or marker in reference
     imported = build_model(inference_config(resolve(name, "smoke", "reference", SMALL[name])))
-    mapped, skipped = map_state(reference, imported.state_dict(), name, "ref.pth")
-    imported.load_state_dict(mapped, strict=True)
+    load_state(imported, reference, "ref.pth", name, reference_of(name).filter)
+    skipped = reference_of(name).skipped(reference, list(imported.state_dict()))
     imported.eval()
     x = frame()
     with torch.no_grad():
@@ -161,7 +167,7 @@ def released(tmp_path_factory):
     model = small_model("luseg", seed=1)
     reference = as_reference("luseg", model.state_dict())
     inconseg = small_model("inconseg").state_dict()  # donor of the unused modules' keys and shapes
-    unused = {k: v for k, v in inconseg.items() if k.startswith(MAPPINGS["luseg"].unused)}
+    unused = {k: v for k, v in inconseg.items() if k.startswith(reference_of("luseg").unused)}
     path = base / "LunarSeg_final.pth"
     torch.save(
         {"epoch": 60, "state_dict": {f"module.{k}": v for k, v in {**reference, **unused}.items()}}, path

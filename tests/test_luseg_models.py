@@ -290,7 +290,7 @@ def test_teacher_checkpoint_formats_and_errors(teacher18, tmp_path):
     torch.save({"model": torch.load(teacher18, weights_only=True), "epoch": 3}, wrapped)
     model = build_model({"name": "luseg", "encoder_depth": 18, "teacher_checkpoint": str(wrapped)})
     assert model.teacher is not None
-    with pytest.raises(LusegError, match="not a luseg_rgb"):
+    with pytest.raises(LusegError, match=r"does not match the Stage I network luseg_rgb \(ResNet-34"):
         build_model({"name": "luseg", "encoder_depth": 34, "teacher_checkpoint": teacher18})
     with pytest.raises(LusegError, match="not found"):
         build_model({"name": "luseg", "encoder_depth": 18, "teacher_checkpoint": str(tmp_path / "none.pt")})
@@ -321,8 +321,10 @@ def test_stage2_overfits_a_dozen_frames(teacher18):
 
 def test_reference_checkpoint_layout_loads(tmp_path):
     """A file in the released LunarSeg_final.pth layout (LuSeg_S keys, incl. the unused depth decoder and
-    fusion modules) loads: used keys one to one, the unused ones skipped."""
-    from luseg.models.luseg import load_reference_checkpoint
+    fusion modules) loads through luseg's registered reference filter: used keys one to one, the unused
+    ones skipped."""
+    from luseg.models.registry import model_info
+    from luseg.nn.weights import load_weights
 
     torch.manual_seed(3)
     source = build_model({"name": "luseg", "encoder_depth": 18}).state_dict()
@@ -336,9 +338,12 @@ def test_reference_checkpoint_layout_loads(tmp_path):
     torch.save({**source, **extra}, path)
     torch.manual_seed(4)
     model = build_model({"name": "luseg", "encoder_depth": 18})
-    skipped = load_reference_checkpoint(model, path)
+    reference = model_info("luseg").reference
+    options = {"file": "reference LuSeg checkpoint", "target": "luseg", "filter_fn": reference.filter}
+    state = load_weights(model, path, **options)
+    skipped = reference.skipped(state, list(model.state_dict()))
     assert sorted(skipped) == sorted(extra) and len(skipped) == 5 * 43 + 24
     assert all(torch.equal(v, source[k]) for k, v in model.state_dict().items())
     torch.save({k: v for k, v in source.items() if not k.startswith("decoder_cat1")}, path)
-    with pytest.raises(LusegError, match="does not match luseg"):
-        load_reference_checkpoint(model, path)
+    with pytest.raises(LusegError, match=r"does not match luseg \(missing \['decoder_cat1"):
+        load_weights(model, path, **options)

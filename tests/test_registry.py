@@ -11,7 +11,7 @@ from conftest import param_count, simulator_frames
 from luseg.config import EXPERIMENTS, resolve
 from luseg.data import LunarSeg, collate
 from luseg.models import build_model, list_models
-from luseg.models.registry import MODEL_PACKAGES, UNORDERED, display_rank, model_info, model_module
+from luseg.models.registry import MODEL_PACKAGES, UNORDERED, display_rank, model_info
 
 # Trainable parameters of the inference network at the smoke profile (teacher excluded).
 SMOKE_PARAMS = {
@@ -27,7 +27,7 @@ SMOKE_PARAMS = {
 
 def project_models() -> list[str]:
     """Registered by the project's packages (tests register tiny models of their own)."""
-    return [n for n in list_models() if model_module(n).startswith(MODEL_PACKAGES)]
+    return [n for n in list_models() if model_info(n).module.startswith(MODEL_PACKAGES)]
 
 
 def test_every_registered_model_has_a_yaml_and_a_recorded_count():

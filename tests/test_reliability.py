@@ -24,10 +24,10 @@ import luseg.training.trainer
 from luseg.cli import main
 from luseg.config import resolve
 from luseg.config_schema import check_config
+from luseg.data.toy import write_toy_dataset
 from luseg.errors import LusegError
 from luseg.models.registry import register_model
 from luseg.runs import Run, RunBusy, run_lock
-from luseg.training.ddp_check import write_toy_dataset
 from luseg.training.trainer import TrainingInterrupted, train
 
 try:

@@ -131,7 +131,7 @@ def test_per_scene_rows_come_from_the_scene_matrices(tmp_path):
 def test_headers_state_profile_dataset_seeds_hardware_date_and_rules(tmp_path):
     tables, _ = build_tables(FIXTURE, tmp_path / "reports", "smoke")
     header = "\n".join(tables["main"].header)
-    for text in ("Profile: smoke", "LunarSeg-sim", "generator seed 7", "48 frames", "96×64 (W×H)", "Seeds: 0, 1", "x86_64 (cpu, 2 threads",
+    for text in ("Profile: smoke", "LunarSeg-sim", "generator seed 7", "48 frames", "64x96 (HxW)", "Seeds: 0, 1", "x86_64 (cpu, 2 threads",
                  "2025-06-01 to 2025-06-02", "nanmean over the", "best validation mIoU"):  # fmt: skip
         assert text in header, text
     md = tables["main"].markdown()

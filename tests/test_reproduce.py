@@ -23,7 +23,7 @@ def test_smoke_pipeline(tmp_path, monkeypatch):
     main_md = (reports / "tables" / "main.md").read_text()
     for method in METHODS:
         assert f"| {method} " in main_md
-    assert "profile smoke" in main_md.lower() or "smoke" in main_md
+    assert "\n- Profile: smoke\n" in main_md  # the header line of luseg.report.header
     assert "LunarSeg-sim" in main_md
     ablation_md = (reports / "tables" / "ablation.md").read_text()
     for row in ABLATION:

@@ -117,7 +117,7 @@ def test_bad_checkpoints_are_clear_errors(tmp_path):
         build_resnet(18, pretrained=tmp_path / "missing.pth")
     other = tmp_path / "resnet34.pth"
     torch.save(ResNet(34).state_dict(), other)
-    with pytest.raises(LusegError, match="not a ResNet-18 checkpoint"):
+    with pytest.raises(LusegError, match="does not match a ResNet-18 in torchvision layout"):
         build_resnet(18, pretrained=other)
     junk = tmp_path / "junk.pth"
     junk.write_bytes(b"not a checkpoint")

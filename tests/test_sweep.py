@@ -18,13 +18,13 @@ import pytest
 from conftest import TINY_RECIPE, TinyRGBD
 
 from luseg.config import EXPERIMENTS, resolve
+from luseg.data.toy import write_toy_dataset
 from luseg.errors import LusegError
 from luseg.experiment.cli import format_plan, run_sweep
 from luseg.experiment.datasets import generate, load_dataset, simulate_hint
 from luseg.experiment.plan import BenchJob, build_plan, parse_shard, select_shard
 from luseg.models.registry import register_model
 from luseg.runs import Run, run_id
-from luseg.training.ddp_check import write_toy_dataset
 
 SWEEPS = EXPERIMENTS / "sweeps"
 

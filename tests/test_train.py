@@ -24,10 +24,10 @@ import luseg.atomic
 import luseg.training.checkpoint
 import luseg.training.trainer
 from luseg.config import resolve
+from luseg.data.toy import write_toy_dataset
 from luseg.errors import LusegError
 from luseg.models.registry import register_model
 from luseg.runs import Run, run_id
-from luseg.training.ddp_check import write_toy_dataset
 from luseg.training.optim import build_optimizer, build_scheduler, lr_factor, param_groups
 from luseg.training.trainer import TrainingInterrupted, train
 

@@ -24,11 +24,11 @@ from rerun.chunk import RrdReader
 import luseg.cli
 from luseg import CLASS_COLORS
 from luseg.config import resolve
+from luseg.data.toy import write_toy_dataset
 from luseg.errors import LusegError
 from luseg.metrics import ConfusionMatrix
 from luseg.models.registry import register_model
 from luseg.runs import Run
-from luseg.training.ddp_check import write_toy_dataset
 from luseg.training.trainer import train
 from luseg.viz.error_map import ERROR_CLASSES, error_map, frame_miou
 from luseg.viz.frames import Frame

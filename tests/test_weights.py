@@ -1,4 +1,4 @@
-"""luseg.nn.weights: reading state_dict files and exact loading, with one-line errors."""
+"""luseg.nn.weights: reading state_dict files, the one exact loader and its mismatch report (one line)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import torch
 from torch import nn
 
 from luseg.errors import LusegError
-from luseg.nn.weights import load_exact, read_state_dict
+from luseg.nn.weights import load_state, load_weights, read_state_dict
 
 
 def test_read_unwraps_checkpoints_and_ddp_prefixes(tmp_path):
@@ -37,14 +37,29 @@ def test_bad_files_are_one_line_errors(tmp_path):
         read_state_dict(tmp_path / "mixed.pt", "test weights")
 
 
-def test_load_exact_names_the_first_mismatch(tmp_path):
+def test_load_state_names_the_first_mismatch(tmp_path):
     net = nn.Linear(3, 2)
     good = {k: torch.zeros_like(v) for k, v in net.state_dict().items()}
-    load_exact(net, good, tmp_path / "w.pt", "toy")
+    load_state(net, good, tmp_path / "w.pt", "the toy")
     assert net.weight.abs().sum() == 0
     with pytest.raises(LusegError, match=r"does not match the toy \(missing \['bias'\]\)"):
-        load_exact(net, {"weight": good["weight"]}, "w.pt", "toy")
+        load_state(net, {"weight": good["weight"]}, "w.pt", "the toy")
     with pytest.raises(LusegError, match=r"unexpected \['extra'\]"):
-        load_exact(net, {**good, "extra": torch.ones(1)}, "w.pt", "toy")
-    with pytest.raises(LusegError, match=r"shape \['weight'\]"):
-        load_exact(net, {**good, "weight": torch.zeros(3, 3)}, "w.pt", "toy")
+        load_state(net, {**good, "extra": torch.ones(1)}, "w.pt", "the toy")
+    with pytest.raises(LusegError, match=r"shape \['weight \[3, 3\] \(here \[2, 3\]\)'\]"):
+        load_state(net, {**good, "weight": torch.zeros(3, 3)}, "w.pt", "the toy")
+
+
+def test_load_weights_passes_the_file_through_the_filter(tmp_path):
+    """The filter sees the file's state_dict and the model; the mismatch check is on what it returns."""
+    net = nn.Linear(3, 2)
+    torch.save({f"old.{k}": torch.ones_like(v) for k, v in net.state_dict().items()}, tmp_path / "w.pt")
+
+    def rename(state, model):
+        assert model is net
+        return {k.removeprefix("old."): v for k, v in state.items()}
+
+    state = load_weights(net, tmp_path / "w.pt", file="toy weights", target="the toy", filter_fn=rename)
+    assert set(state) == {"old.weight", "old.bias"} and bool((net.weight == 1).all())
+    with pytest.raises(LusegError, match=r"w.pt: does not match the toy \(missing \['weight'"):
+        load_weights(net, tmp_path / "w.pt", file="toy weights", target="the toy")

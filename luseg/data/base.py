@@ -1,10 +1,10 @@
-"""The shared RGB-D segmentation reader behind `LunarSeg` and `NPO` (DESIGN §3.1; luseg.md §4.4, §7).
+"""The shared RGB-D segmentation reader behind `LunarSeg` and `NPO`.
 
 A layout subclass says where a sample's files are (`files_for`), which scene each sample belongs to
-(`scene_tags`) and how its depth codes scale to metres (`depth_scale_m`). Everything else — split
-reading, validation, resizing, depth normalisation, augmentation, the item dict — is here, so both
-datasets behave identically. Loading order per item (the reference order when augmentation is off):
-read + validate -> resize to `size` -> depth normalisation -> augmentation -> tensors.
+(`scene_tags`) and how its depth codes scale to metres (`depth_codes_m`). Everything else (split
+reading, validation, and through `luseg.data.sample.item_from_arrays` resizing, depth normalisation,
+augmentation and the item dict) is shared, so both datasets behave identically. Per item: read +
+validate -> `item_from_arrays` (resize -> depth normalisation -> augmentation -> tensors).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from torch.utils.data import Dataset
 
 from luseg.data import depth as depth_codes
 from luseg.data.files import check_same_size, read_depth, read_label, read_names, read_rgb, split_path
-from luseg.data.sample import RawSample, SampleFiles, make_item
-from luseg.data.transforms import Augment, Size, augment_rng, resize_nearest, resize_rgb
+from luseg.data.sample import ItemRecipe, RawSample, SampleFiles, item_from_arrays
+from luseg.data.transforms import Augment, Size, augment_rng
 from luseg.errors import LusegError
 
 
@@ -40,6 +40,8 @@ class RGBDDataset(Dataset):
     """
 
     dataset_name: ClassVar[str] = ""
+    # Metres per depth code by stored dtype, where the layout documents its encoding (else unknown).
+    depth_codes_m: ClassVar[Mapping[np.dtype, float]] = {}
 
     def __init__(
         self,
@@ -60,13 +62,7 @@ class RGBDDataset(Dataset):
         # read, so later epochs skip PNG decoding; the item is computed from them exactly as without it.
         self._cache: dict[int, RawSample] | None = {} if cache else None
         self.split = split
-        self.size: Size | None = _check_size(size)
-        depth_codes.check_mode(depth_mode, max_range_m)
-        self.depth_mode = depth_mode
-        self.max_range_m = float(max_range_m)
-        self.near_m = float(near_m)
-        self.depth_scale_override = depth_scale_m
-        self.augment = Augment.from_config(augment)
+        self.recipe = self.item_recipe(size, depth_mode, max_range_m, near_m, depth_scale_m, augment)
         self.seed = int(seed)
         self.epoch = 0
         if limit is not None and (not isinstance(limit, int) or limit < 0):
@@ -79,16 +75,37 @@ class RGBDDataset(Dataset):
         self.scenes: list[str] = tags  # one tag per sample, so evaluation needs no image I/O
         self.files: list[SampleFiles] = [self.files_for(n) for n in names]
 
+    @classmethod
+    def item_recipe(
+        cls,
+        size: Sequence[int] | None = None,
+        depth_mode: str = "max",
+        max_range_m: float = depth_codes.DEFAULT_MAX_RANGE_M,
+        near_m: float = depth_codes.DEFAULT_NEAR_M,
+        depth_scale_m: float | None = None,
+        augment: Mapping[str, Any] | None = None,
+    ) -> ItemRecipe:
+        """How this layout's frames become items with these settings (the arguments of `__init__`)."""
+        checked = _check_size(size)
+        depth_codes.check_mode(depth_mode, max_range_m)
+        return ItemRecipe(
+            cls.dataset_name, checked, depth_mode, float(max_range_m), float(near_m), depth_scale_m,
+            cls.depth_codes_m, Augment.from_config(augment),
+        )  # fmt: skip
+
+    # The recipe's settings, read-only: a dataset's items never change after it is built.
+    size = property(lambda self: self.recipe.size)
+    depth_mode = property(lambda self: self.recipe.depth_mode)
+    max_range_m = property(lambda self: self.recipe.max_range_m)
+    near_m = property(lambda self: self.recipe.near_m)
+    augment = property(lambda self: self.recipe.augment)
+
     # ---- layout hooks --------------------------------------------------------------------------------
     def files_for(self, name: str) -> SampleFiles:
         raise NotImplementedError
 
     def scene_tags(self, names: list[str]) -> list[str]:
         return [""] * len(names)
-
-    def depth_scale_m(self, dtype: np.dtype) -> float | None:
-        """Metres per depth code for this dtype, or None where the scale is unknown."""
-        return self.depth_scale_override
 
     # ---- reading -------------------------------------------------------------------------------------
     def __len__(self) -> int:
@@ -107,6 +124,10 @@ class RGBDDataset(Dataset):
         check_same_size(files.rgb, rgb.shape, {files.depth: depth, files.label: label})
         return RawSample(rgb=rgb, depth=depth, label=label)
 
+    def depth_scale_m(self, dtype: np.dtype) -> float | None:
+        """Metres per depth code for this dtype, or None where the scale is unknown."""
+        return self.recipe.scale_m(dtype)
+
     def depth_metres(self, index: int) -> np.ndarray | None:
         """Stored depth of sample `index` in metres (float32, 0 = none) if the scale is known, else None."""
         raw = read_depth(self.files[index].depth)
@@ -120,21 +141,10 @@ class RGBDDataset(Dataset):
         return self._cache[index]
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        raw = self._stored(index)
-        rgb = resize_rgb(raw.rgb.astype(np.float32) / np.float32(np.iinfo(raw.rgb.dtype).max), self.size)
-        depth = depth_codes.normalise(
-            resize_nearest(raw.depth, self.size),
-            self.depth_mode,
-            scale_m=self.depth_scale_m(raw.depth.dtype),
-            max_range_m=self.max_range_m,
-            near_m=self.near_m,
-        )
-        label = resize_nearest(raw.label, self.size)
-        if self.augment is not None:
-            rng = augment_rng(self.seed, self.epoch, index)
-            rgb, depth, label = self.augment(rgb, depth, label, rng)
-        return make_item(
-            rgb, depth, label, name=self.names[index], scene=self.scenes[index], dataset=self.dataset_name
+        # The stream is made only when it is used: an unaugmented item draws nothing.
+        rng = augment_rng(self.seed, self.epoch, index) if self.augment is not None else None
+        return item_from_arrays(
+            self._stored(index), self.recipe, name=self.names[index], scene=self.scenes[index], rng=rng
         )
 
     def __repr__(self) -> str:

@@ -1,4 +1,5 @@
-"""`build_dataset`: a reader from the `data:` section of a resolved config (DESIGN §3.1, §3.7).
+"""`build_dataset`: a reader from the `data:` section of a resolved config; `item_recipe`: the same
+config's way of turning one frame into an item, for frames outside any split (`luseg predict`).
 
     data:
       dataset: lunarseg | npo
@@ -25,6 +26,7 @@ from luseg.data.base import RGBDDataset
 from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
 from luseg.data.lunarseg import LunarSeg
 from luseg.data.npo import NPO
+from luseg.data.sample import ItemRecipe
 from luseg.errors import LusegError
 
 DATASETS: dict[str, type[RGBDDataset]] = {"lunarseg": LunarSeg, "npo": NPO}
@@ -50,21 +52,38 @@ def build_dataset(data_cfg: Mapping[str, Any], split: str, train: bool, *, seed:
     if unknown:
         known = ", ".join(sorted(_DATASET_KEYS | LOADER_KEYS))
         raise LusegError(f"data: unknown key(s) {', '.join(unknown)} (known: {known})")
-    kind = data_cfg.get("dataset", "lunarseg")
-    if kind not in DATASETS:
-        raise LusegError(f"data.dataset: {kind!r} is not one of {', '.join(DATASETS)}")
+    layout = layout_of(data_cfg)
     if not data_cfg.get("root"):
         raise LusegError("data.root: missing (the dataset folder)")
-    return DATASETS[kind](
+    return layout(
         data_cfg["root"],
         split,
-        size=data_cfg.get("size"),
-        depth_mode=data_cfg.get("depth_mode") or "max",
-        max_range_m=data_cfg.get("max_range_m") or DEFAULT_MAX_RANGE_M,
+        **_reader_settings(data_cfg),
         augment=data_cfg.get("augment") if train else None,
         limit=data_cfg.get("limit"),
         seed=seed,
-        depth_scale_m=data_cfg.get("depth_scale_m"),
-        near_m=data_cfg.get("near_m") or DEFAULT_NEAR_M,
         cache=bool(data_cfg.get("cache")),
     )
+
+
+def item_recipe(data_cfg: Mapping[str, Any]) -> ItemRecipe:
+    """How the dataset of `data_cfg` prepares a frame for the network, without augmentation."""
+    return layout_of(data_cfg).item_recipe(**_reader_settings(data_cfg))
+
+
+def layout_of(data_cfg: Mapping[str, Any]) -> type[RGBDDataset]:
+    kind = data_cfg.get("dataset", "lunarseg")
+    if kind not in DATASETS:
+        raise LusegError(f"data.dataset: {kind!r} is not one of {', '.join(DATASETS)}")
+    return DATASETS[kind]
+
+
+def _reader_settings(data_cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The settings that decide an item's values, with the defaults of a null or missing key."""
+    return {
+        "size": data_cfg.get("size"),
+        "depth_mode": data_cfg.get("depth_mode") or "max",
+        "max_range_m": data_cfg.get("max_range_m") or DEFAULT_MAX_RANGE_M,
+        "depth_scale_m": data_cfg.get("depth_scale_m"),
+        "near_m": data_cfg.get("near_m") or DEFAULT_NEAR_M,
+    }

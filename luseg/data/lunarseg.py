@@ -1,11 +1,11 @@
-"""The LunarSeg layout (DESIGN §3.1; luseg.md §7.1, §7.3), as the LuSeg code and the simulator write it.
+"""The LunarSeg layout, as the LuSeg code and the simulator write it.
 
     <root>/{train,validation,test}.txt      one sample name per line
     <root>/image/<name>.png                 RGB, 3 channels
     <root>/depth/<name>.png                 single channel; uint16 = millimetres (the simulator's encoding)
     <root>/label/<name>.png                 single channel, {0,1,2,255}
 
-Scene tags (HF/HR/LF/LR) are not recoverable from names (luseg.md §7.3). They come from, in order:
+Scene tags (HF/HR/LF/LR) are not recoverable from names. They come from, in order:
   1. `<root>/scenes.csv` with rows `name,scene` (an optional `name,scene` header); every sample of the
      split must have a row;
   2. a split that is itself a per-scene list, `<base>_<SCENE>.txt` (e.g. `test_HF`): every sample is SCENE;
@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import csv
 import io
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -37,6 +38,8 @@ class LunarSeg(RGBDDataset):
     """LunarSeg reader; arguments as `RGBDDataset`."""
 
     dataset_name = "lunarseg"
+    # 16-bit depth is millimetres (the simulator's encoding); 8-bit depth has no known scale.
+    depth_codes_m: ClassVar[Mapping[np.dtype, float]] = {np.dtype(np.uint16): 0.001}
 
     def files_for(self, name: str) -> SampleFiles:
         return SampleFiles(
@@ -48,11 +51,6 @@ class LunarSeg(RGBDDataset):
 
     def scene_tags(self, names: list[str]) -> list[str]:
         return scene_tags(self.root, self.split, names)
-
-    def depth_scale_m(self, dtype: np.dtype) -> float | None:
-        if self.depth_scale_override is not None:
-            return self.depth_scale_override
-        return 0.001 if np.dtype(dtype) == np.uint16 else None
 
 
 def splits_of(root: str | Path, splits: Sequence[str] = SPLITS) -> dict[str, LunarSeg]:

@@ -1,7 +1,7 @@
-"""Prediction on one RGB-D frame through a trained run, as a colour overlay (`luseg predict`, DESIGN §3.9).
+"""Prediction on one RGB-D frame through a trained run, as a colour overlay (`luseg predict`).
 
-The frame is prepared exactly as the run's dataset prepares its samples (luseg.data: the same PNG
-validation, resize to the run's `data.size`, depth normalisation of the run's `depth_mode`), the
+The frame is prepared by the run's dataset's own code (the same PNG readers and validation, then
+`luseg.data.item_from_arrays` with the run's `data` settings: size, depth mode and scale), the
 prediction (argmax of the logits) is resized back to the input image size with nearest neighbour,
 and obstacle pixels are blended with the paper's palette (luseg.CLASS_COLORS: negative (0,163,226),
 positive (173,69,31)); background pixels keep the RGB, since its palette colour is black.
@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
@@ -24,38 +23,23 @@ import torch.nn.functional as F
 
 from luseg import CLASS_COLORS
 from luseg.atomic import atomic_write
-from luseg.data import DATASETS, normalise
-from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
+from luseg.data import RawSample, item_from_arrays, item_recipe
 from luseg.data.files import check_same_size, read_depth, read_rgb
-from luseg.data.sample import make_item
-from luseg.data.transforms import resize_nearest, resize_rgb
+from luseg.data.transforms import resize_nearest
 from luseg.errors import LusegError
 from luseg.evaluation.evaluate import load_run_model, prepare_for_inference
 from luseg.runs import Run
 
 
 def frame_item(rgb_path: Path, depth_path: Path, data_cfg: dict) -> tuple[dict, np.ndarray]:
-    """(a one-sample batch prepared like the run's dataset, the original uint8 RGB [H,W,3])."""
+    """(a one-sample batch prepared like the run's dataset, the original RGB as uint8 [H,W,3])."""
+    recipe = item_recipe(data_cfg)
     rgb = read_rgb(rgb_path)
     depth = read_depth(depth_path)
     check_same_size(rgb_path, rgb.shape, {depth_path: depth})
-    size = tuple(data_cfg["size"]) if data_cfg.get("size") else None
-    kind = data_cfg.get("dataset", "lunarseg")
-    if kind not in DATASETS:
-        raise LusegError(f"data.dataset {kind!r} of the run is not one of {', '.join(DATASETS)}")
-    # The layout class knows the metres-per-code of its depth PNGs; ask it without reading a split.
-    layout = DATASETS[kind].__new__(DATASETS[kind])
-    layout.depth_scale_override = data_cfg.get("depth_scale_m")
-    x = resize_rgb(rgb.astype(np.float32) / np.float32(np.iinfo(rgb.dtype).max), size)
-    d = normalise(
-        resize_nearest(depth, size),
-        data_cfg.get("depth_mode") or "max",
-        scale_m=layout.depth_scale_m(depth.dtype),
-        max_range_m=float(data_cfg.get("max_range_m") or DEFAULT_MAX_RANGE_M),
-        near_m=float(data_cfg.get("near_m") or DEFAULT_NEAR_M),
-    )
-    label = np.zeros(x.shape[:2], np.int64)  # unused; keeps the item contract
-    item = make_item(x, d, label, name=rgb_path.stem, scene="", dataset=kind)
+    label = np.zeros(rgb.shape[:2], np.uint8)  # a frame has no ground truth; the item contract wants one
+    raw = RawSample(rgb=rgb, depth=depth, label=label)
+    item = item_from_arrays(raw, recipe, name=rgb_path.stem)
     batch = {k: (v[None] if isinstance(v, torch.Tensor) else [v]) for k, v in item.items()}
     view = rgb if rgb.dtype == np.uint8 else (rgb / 257).astype(np.uint8)
     return batch, view
@@ -94,16 +78,6 @@ def logits_at(logits: torch.Tensor, size: tuple[int, int]) -> np.ndarray:
     if tuple(logits.shape[-2:]) != tuple(size):
         logits = F.interpolate(logits.float(), size=tuple(size), mode="bilinear", align_corners=False)
     return logits[0].float().cpu().numpy()
-
-
-def predict_frame(
-    run_dir: str | Path, rgb_path: str | Path, depth_path: str | Path, **options: Any
-) -> tuple[np.ndarray, np.ndarray]:
-    """(class ids [H,W] uint8 at the input image size, the overlay image [H,W,3] uint8 RGB).
-    `options` are `run_frame`'s (checkpoint, precision, device)."""
-    logits, view = run_frame(run_dir, rgb_path, depth_path, **options)
-    pred = class_ids(logits, view.shape[:2])
-    return pred, overlay(view, pred)
 
 
 def write_png(path: Path, image: np.ndarray) -> None:

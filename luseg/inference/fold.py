@@ -95,16 +95,6 @@ def _replace(model: nn.Module, target: nn.Module, new: nn.Module) -> None:
                 parent._modules[name] = new
 
 
-def fold_batchnorms(model: nn.Module, batch: Mapping[str, Any]) -> list[tuple[str, str]]:
-    """Fold every foldable BatchNorm of eval-mode `model` in place (see `find_fold_pairs`); returns the pairs."""
-    pairs = find_fold_pairs(model, batch)
-    modules = dict(model.named_modules())
-    for layer_path, bn_path in pairs:
-        fold_into(modules[layer_path], modules[bn_path])
-        _replace(model, modules[bn_path], nn.Identity())
-    return pairs
-
-
 def count_norms(model: nn.Module) -> int:
     return sum(isinstance(m, NORMS) for m in model.modules())
 

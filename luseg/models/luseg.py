@@ -20,7 +20,7 @@ stages 5, 4, 3, 2, `skip_tranform_rgb` / `skip_tranform_depth`), so the used key
 checkpoint map one to one. Deviations, each deliberate:
 - the reference's unused modules are not built (LuSeg_S's depth decoder and RGF fusion modules,
   LuSeg_RGB's depth encoder/decoder), so the released checkpoint's unused keys (deconv*_depth, fusion*)
-  are skipped by `load_reference_checkpoint` (every used key must match, strictly);
+  are skipped by `luseg import-weights` (`LUSEG_REFERENCE`; every used key must match, strictly);
 - ignore index 255 in the loss (§11.1) instead of the reference's −1;
 - the teacher runs under no_grad and only when training with λ > 0 (the reference runs it without
   no_grad, so gradients pile up in its unused .grad buffers; its weights never change either way, §2.2);
@@ -48,11 +48,29 @@ from luseg.losses import lovasz_softmax, nt_xent, segmentation_loss
 from luseg.models.registry import register_model
 from luseg.nn.blocks import UpBlock, check_input_size, conv3x3
 from luseg.nn.resnet import attach_encoder, build_resnet, encode, out_channels
-from luseg.nn.weights import read_state_dict
+from luseg.nn.weights import ReferenceCheckpoint, load_state, read_state_dict
 
 STEM_SKIP_WIDTH = 128  # the stem skip conv 64→128 and the width after up-block 2 (spec luseg.md §1.5)
 TEACHER_MISSING = (
     "luseg Stage II needs a Stage I teacher: pass teacher_checkpoint (a luseg_rgb state_dict file)"
+)
+
+# The authors' released checkpoints (`luseg import-weights`). The module names here are the reference's,
+# so every used key maps to itself; the keys of modules the reference classes build but never call are
+# skipped: LuSeg_S's depth decoder and RGF fusion modules, and LuSeg_RGB's whole depth branch too.
+UNUSED_REFERENCE_MODULES = (*(f"deconv{i}_depth." for i in range(1, 6)), "fusion1.", "fusion2.", "fusion3.")
+_NEVER_CALLED = "built by the reference class, never called"
+LUSEG_REFERENCE = ReferenceCheckpoint(
+    "nubot-nudt/LuSeg model/LuSeg.py LuSeg_S (LunarSeg_final.pth)",
+    unused=UNUSED_REFERENCE_MODULES,
+    unused_why=f"depth decoder and RGF fusion modules: {_NEVER_CALLED}",
+    shape_keys=("encoder_depth", "logits_bn_relu"),
+)
+LUSEG_RGB_REFERENCE = ReferenceCheckpoint(
+    "nubot-nudt/LuSeg model/LuSeg.py LuSeg_RGB",
+    unused=("encoder_depth_", "skip_tranform_depth.", *UNUSED_REFERENCE_MODULES),
+    unused_why=f"depth encoder, its stem-skip conv, depth decoder and fusion modules: {_NEVER_CALLED}",
+    shape_keys=("encoder_depth", "logits_bn_relu"),
 )
 
 
@@ -224,7 +242,7 @@ class _SingleModalityNet(_ConcatSkipNet):
         return {"total": terms.pop("seg"), **terms}
 
 
-@register_model("luseg_rgb", label="RGB only (LuSeg Stage I)", order=50)
+@register_model("luseg_rgb", label="RGB only (LuSeg Stage I)", order=50, reference=LUSEG_RGB_REFERENCE)
 class LusegRGB(_SingleModalityNet):
     """Stage I (reference LuSeg_RGB, spec luseg.md §1.5): RGB only, Lovász-Softmax loss (§3)."""
 
@@ -253,18 +271,14 @@ def load_teacher(path: str | Path, encoder_depth: int, num_classes: int) -> Luse
         encoder_depth, num_classes, None, logits_bn_relu=head_bn, stem_skip_width=stem,
         head_bias="deconv1_rgb.transconv.bias" in state, encoder_width=width,
     )  # fmt: skip
-    try:
-        teacher.load_state_dict(state, strict=True)
-    except RuntimeError as err:
-        detail = " ".join(str(err).split())[:300]
-        raise LusegError(
-            f"{path}: not a luseg_rgb (ResNet-{encoder_depth}, {num_classes} classes) state_dict ({detail})"
-        ) from None
+    load_state(
+        teacher, state, path, f"the Stage I network luseg_rgb (ResNet-{encoder_depth}, {num_classes} classes)"
+    )
     teacher.requires_grad_(False)
     return teacher.eval()
 
 
-@register_model("luseg", label="LuSeg", order=40, teacher="luseg_rgb")
+@register_model("luseg", label="LuSeg", order=40, teacher="luseg_rgb", reference=LUSEG_REFERENCE)
 class Luseg(_ConcatSkipNet):
     """Stage II = the final LuSeg (reference LuSeg_S, spec luseg.md §1.5–1.6, §2, §3).
 
@@ -387,24 +401,3 @@ class Luseg(_ConcatSkipNet):
         else:  # eval mode or λ = 0: no CDFM term (validation logs the segmentation loss only, as the reference)
             con = seg.new_zeros(())
         return {"total": seg + self.contrastive_weight * con, **terms, "contrastive": con}
-
-
-# Modules of the reference LuSeg_S that it builds but never calls (spec luseg.md §1.8).
-UNUSED_REFERENCE_MODULES = (*(f"deconv{i}_depth." for i in range(1, 6)), "fusion1.", "fusion2.", "fusion3.")
-
-
-def load_reference_checkpoint(model: Luseg, path: str | Path) -> list[str]:
-    """Load the released Stage II checkpoint (LunarSeg_final.pth, a LuSeg_S state_dict) into `model`.
-
-    Every used key must map one to one (strict); the keys of the reference's unused modules (depth
-    decoder, RGF fusion modules) are skipped and returned, so a caller can report them.
-    """
-    state = read_state_dict(path, "reference LuSeg checkpoint")
-    skipped = [k for k in state if k.startswith(UNUSED_REFERENCE_MODULES)]
-    used = {k: v for k, v in state.items() if not k.startswith(UNUSED_REFERENCE_MODULES)}
-    try:
-        model.load_state_dict(used, strict=True)
-    except RuntimeError as err:
-        detail = " ".join(str(err).split())[:300]
-        raise LusegError(f"{path}: does not match luseg (ResNet-{model.encoder_depth}) ({detail})") from None
-    return skipped

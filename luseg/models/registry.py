@@ -7,7 +7,10 @@ beside the builder, as timm keeps `default_cfg` beside each model:
   label    how tables and the viewer name the model ("LuSeg");
   order    its place in the paper's table order (lower first; unordered models follow, by label);
   teacher  for a Stage II student, the model config (`experiments/models/<teacher>.yaml`) whose trained
-           best.pt is its frozen teacher; the trainer trains or reuses that run.
+           best.pt is its frozen teacher; the trainer trains or reuses that run;
+  reference  how the authors' released checkpoint maps onto the model (a `luseg.nn.weights.
+           ReferenceCheckpoint`, whose `filter` is timm's `checkpoint_filter_fn`), for `luseg
+           import-weights`; None where nothing was released.
 On first use the registry imports every module of the packages in `MODEL_PACKAGES` — LuSeg's own
 `luseg.models` and the `baselines` plug-in — so `luseg` never imports the baselines by name, and a new
 fusion variant is one module dropped into either package (plus its YAML in experiments/models/ and a
@@ -26,6 +29,7 @@ from typing import Any
 from torch import nn
 
 from luseg.errors import LusegError
+from luseg.nn.weights import ReferenceCheckpoint
 from luseg.plugins import import_optional
 
 MODEL_PACKAGES = ("luseg.models", "baselines")
@@ -39,6 +43,7 @@ class ModelInfo:
     label: str
     order: int = UNORDERED
     teacher: str | None = None
+    reference: ReferenceCheckpoint | None = None
 
     @property
     def module(self) -> str:
@@ -50,12 +55,17 @@ _loaded = False
 
 
 def register_model(
-    name: str, *, label: str | None = None, order: int = UNORDERED, teacher: str | None = None
+    name: str,
+    *,
+    label: str | None = None,
+    order: int = UNORDERED,
+    teacher: str | None = None,
+    reference: ReferenceCheckpoint | None = None,
 ) -> Callable[[Callable[..., nn.Module]], Callable[..., nn.Module]]:
     def decorator(builder: Callable[..., nn.Module]) -> Callable[..., nn.Module]:
         if name in _REGISTRY and _REGISTRY[name].builder is not builder:
             raise LusegError(f"model name {name!r} is registered twice")
-        _REGISTRY[name] = ModelInfo(name, builder, label or name, order, teacher)
+        _REGISTRY[name] = ModelInfo(name, builder, label or name, order, teacher, reference)
         return builder
 
     return decorator
@@ -92,9 +102,10 @@ def known_model(name: str) -> ModelInfo | None:
     return _REGISTRY.get(name)
 
 
-def model_module(name: str) -> str:
-    """The module that registered `name` (tells the project's models from ones a test or user adds)."""
-    return model_info(name).module
+def with_reference() -> list[str]:
+    """The models whose authors released a checkpoint that `luseg import-weights` can map."""
+    _load_modules()
+    return sorted(n for n, info in _REGISTRY.items() if info.reference is not None)
 
 
 def display_rank(name: str) -> tuple[int, str]:

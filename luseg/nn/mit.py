@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from luseg.errors import LusegError
-from luseg.nn.weights import load_exact, read_state_dict
+from luseg.nn.weights import load_weights
 
 
 @dataclass(frozen=True)
@@ -220,19 +220,21 @@ def _init_weights(m: nn.Module) -> None:
             nn.init.zeros_(m.bias)
 
 
-def load_mit_weights(model: MixTransformer, path: str | Path) -> None:
-    """Load a SegFormer `mit_bX.pth`: every encoder tensor must be present with its shape; `head.*` dropped.
-
-    A 1-channel stem loaded from a 3-channel checkpoint takes the channel mean (as DESIGN §3.4 for ResNet).
-    """
-    state = {
-        k: v for k, v in read_state_dict(path, "pretrained MiT weights").items() if not k.startswith("head.")
-    }
-    own = model.state_dict()
+def segformer_filter(state: dict[str, Tensor], model: nn.Module) -> dict[str, Tensor]:
+    """A SegFormer `mit_bX.pth` in this encoder's layout: the ImageNet classifier `head.*` dropped, and a
+    3-channel stem made the channel mean for a 1-channel model (as for ResNet)."""
+    state = {k: v for k, v in state.items() if not k.startswith("head.")}
     stem = "patch_embed1.proj.weight"
-    if stem in state and state[stem].shape[1] == 3 and own[stem].shape[1] == 1:
+    if stem in state and state[stem].shape[1] == 3 and model.state_dict()[stem].shape[1] == 1:
         state[stem] = state[stem].mean(dim=1, keepdim=True)
-    load_exact(model, state, path, "MiT variant")
+    return state
+
+
+def load_mit_weights(model: MixTransformer, path: str | Path) -> None:
+    """Load a SegFormer `mit_bX.pth`: every encoder tensor must be present with its shape."""
+    load_weights(
+        model, path, file="pretrained MiT weights", target="the MiT variant", filter_fn=segformer_filter
+    )
 
 
 def mit_config(variant: str, **overrides: Sequence[int] | int) -> MitConfig:

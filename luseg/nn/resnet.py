@@ -1,4 +1,4 @@
-"""ResNet 18/34/50/101/152 with torchvision's module names (DESIGN §3.4, spec luseg.md §1.2).
+"""ResNet 18/34/50/101/152 with torchvision's module names.
 
 Written here (no torchvision dependency) with the exact torchvision layout — `conv1`, `bn1`, `relu`,
 `maxpool`, `layer1`…`layer4` of BasicBlock / Bottleneck ("v1.5": the stride sits in the 3×3 conv),
@@ -9,8 +9,7 @@ classifier. Nothing is downloaded: `pretrained` is a local file path, or None fo
 
 The encoders return five taps (`forward_features`): the stem after ReLU and before the max-pool
 (1/2), then layer1 (1/4), layer2 (1/8), layer3 (1/16), layer4 (1/32). A 1-channel (depth) stem is
-the mean over the three input channels of the 3-channel kernel (spec luseg.md §1.2, baselines.md
-§1.1): an average, not a sum, no rescaling.
+the mean over the three input channels of the 3-channel kernel: an average, not a sum, no rescaling.
 """
 
 from __future__ import annotations
@@ -22,7 +21,7 @@ import torch
 from torch import Tensor, nn
 
 from luseg.errors import LusegError
-from luseg.nn.weights import read_state_dict
+from luseg.nn.weights import load_weights
 
 # Block type and blocks per stage, as in torchvision (He et al. 2016, table 1).
 BLOCK_COUNTS: dict[int, tuple[str, tuple[int, int, int, int]]] = {
@@ -214,31 +213,28 @@ def _init_like_torchvision(model: nn.Module) -> None:
             nn.init.zeros_(m.bias)
 
 
-def load_checkpoint(model: ResNet, path: str | Path) -> None:
-    """Load a torchvision-layout ResNet state_dict file into `model` (`fc.*` ignored without a classifier;
-    a 3-channel stem becomes the channel mean for a 1-channel model). Strict otherwise."""
-    path = Path(path)
-    if not path.is_file():
-        raise LusegError(
-            f"{path}: pretrained ResNet weights not found (set model.pretrained to a local file)"
-        )
-    state = read_state_dict(path, "ResNet checkpoint")
+def torchvision_filter(state: dict[str, Tensor], model: nn.Module) -> dict[str, Tensor]:
+    """A torchvision ResNet file in this encoder's layout: `fc.*` dropped without a classifier, a 3-channel
+    stem made the channel mean for a 1-channel model, and the BatchNorm step counters that older
+    torchvision files lack kept from the model (BatchNorm reads them only when its momentum is None)."""
     if model.fc is None:
         state = {k: v for k, v in state.items() if not k.startswith("fc.")}
     stem = state.get("conv1.weight")
     if model.in_channels == 1 and stem is not None and stem.dim() == 4 and stem.shape[1] == 3:
         state = {**state, "conv1.weight": mean_stem_from_rgb(stem)}
-    try:
-        result = model.load_state_dict(state, strict=False)
-    except RuntimeError as err:  # shape mismatch: a checkpoint of another depth or width
-        first = str(err).strip().splitlines()[-1].strip()
-        raise LusegError(f"{path}: not a ResNet-{model.depth} checkpoint ({first})") from None
-    missing = [k for k in result.missing_keys if not k.endswith("num_batches_tracked")]
-    if missing or result.unexpected_keys:
+    counters = {k: v for k, v in model.state_dict().items() if k.endswith("num_batches_tracked")}
+    return {**counters, **state}
+
+
+def load_resnet_weights(model: ResNet, path: str | Path) -> None:
+    """Load a torchvision-layout ResNet state_dict file into `model` (`torchvision_filter`), exactly."""
+    path = Path(path)
+    if not path.is_file():
         raise LusegError(
-            f"{path}: not a ResNet-{model.depth} checkpoint in torchvision layout "
-            f"(missing {len(missing)} keys, e.g. {missing[:3]}; unexpected {result.unexpected_keys[:3]})"
+            f"{path}: pretrained ResNet weights not found (set model.pretrained to a local file)"
         )
+    target = f"a ResNet-{model.depth} in torchvision layout"
+    load_weights(model, path, file="ResNet checkpoint", target=target, filter_fn=torchvision_filter)
     model.pretrained_from = str(path)
 
 
@@ -246,7 +242,7 @@ def build_resnet(
     depth: int, in_channels: int = 3, pretrained: str | Path | None = None, width: float = 1.0
 ) -> ResNet:
     """A ResNet-`depth` encoder (no classifier) with `in_channels` (3 = RGB, 1 = depth), optionally
-    initialised from a local torchvision checkpoint file (DESIGN §3.4). `model.pretrained_from` records
+    initialised from a local torchvision checkpoint file. `model.pretrained_from` records
     the file, or None for random weights. `width` < 1 scales every layer (a CPU-budget switch, not a
     torchvision model: it takes no pretrained file)."""
     if in_channels not in (1, 3):
@@ -255,7 +251,7 @@ def build_resnet(
         raise LusegError(f"pretrained ResNet weights need width 1.0, got width {width}")
     model = ResNet(depth, in_channels, width=width)
     if pretrained is not None:
-        load_checkpoint(model, pretrained)
+        load_resnet_weights(model, pretrained)
     return model
 
 
@@ -266,7 +262,7 @@ def attach_encoder(owner: nn.Module, prefix: str, resnet: ResNet) -> None:
     """Register `resnet`'s parts on `owner` as `<prefix>_conv1`, `<prefix>_bn1`, … `<prefix>_layer4`.
 
     The RTFNet-lineage networks (InconSeg, LuSeg) keep their encoders flat under these names, so their
-    released checkpoints have keys such as `encoder_rgb_layer1.0.conv1.weight` (spec luseg.md §1.8).
+    released checkpoints have keys such as `encoder_rgb_layer1.0.conv1.weight`.
     """
     for part in ENCODER_PARTS:
         owner.add_module(f"{prefix}_{part}", getattr(resnet, part))

@@ -31,7 +31,7 @@ from torch import Tensor, nn
 
 from luseg.errors import LusegError
 from luseg.nn.mit import DropPath
-from luseg.nn.weights import load_exact, read_state_dict
+from luseg.nn.weights import WeightsMismatch, load_weights
 
 PATCH = 16
 
@@ -179,17 +179,16 @@ class VisionTransformer(nn.Module):
         return [out[i] for i in hooks], grid
 
 
-def load_vit_weights(model: VisionTransformer, path: str | Path) -> None:
-    """Load a timm-format ViT state_dict (keys of spec §3.10); `norm.*` / `head.*` dropped, pos-embed resampled."""
-    state = {
-        k: v
-        for k, v in read_state_dict(path, "pretrained ViT weights").items()
-        if not k.startswith(("norm.", "head."))
-    }
-    # A model built with fewer blocks (`depth=`) takes the checkpoint's first blocks.
+def timm_filter(state: dict[str, Tensor], model: nn.Module) -> dict[str, Tensor]:
+    """A timm ViT file in this model's layout: the final `norm.*` and the classifier `head.*` dropped, the
+    first blocks kept for a model built with fewer (`depth=`), the position embedding resampled to the
+    model's grid."""
     depth = len(model.blocks)
     state = {
-        k: v for k, v in state.items() if not (k.startswith("blocks.") and int(k.split(".")[1]) >= depth)
+        k: v
+        for k, v in state.items()
+        if not k.startswith(("norm.", "head."))
+        and not (k.startswith("blocks.") and int(k.split(".")[1]) >= depth)
     }
     pos = state.get("pos_embed")
     if (
@@ -200,9 +199,14 @@ def load_vit_weights(model: VisionTransformer, path: str | Path) -> None:
     ):
         side = math.isqrt(pos.shape[1] - 1)
         if side * side + 1 != pos.shape[1]:
-            raise LusegError(f"{path}: position embedding of shape {tuple(pos.shape)} is not a square grid")
+            raise WeightsMismatch(f"position embedding of shape {tuple(pos.shape)} is not a square grid")
         state["pos_embed"] = resample_pos_embed(pos, (side, side), model.grid)
-    load_exact(model, state, path, "ViT variant")
+    return state
+
+
+def load_vit_weights(model: VisionTransformer, path: str | Path) -> None:
+    """Load a timm-format ViT state_dict (`timm_filter`), exactly."""
+    load_weights(model, path, file="pretrained ViT weights", target="the ViT variant", filter_fn=timm_filter)
 
 
 def build_vit(

@@ -183,7 +183,7 @@ def _meta_text(meta: Mapping[str, Any]) -> str:
     if "size" in meta:
         size = meta["size"]
         parts.append(
-            f"{size[0]}×{size[1]} (W×H)" if isinstance(size, list) and len(size) == 2 else f"size {size}"
+            f"{size[1]}x{size[0]} (HxW)" if isinstance(size, list) and len(size) == 2 else f"size {size}"
         )
     if meta.get("split"):
         parts.append(f"{meta['split']} split")

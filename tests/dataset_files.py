@@ -1,4 +1,4 @@
-"""Writers for tiny real PNG datasets in both layouts (used by the test_data_* modules)."""
+"""Writers for tiny real PNG datasets in both layouts, for the test_data_* modules (helpers, no tests)."""
 
 from __future__ import annotations
 

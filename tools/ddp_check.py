@@ -1,10 +1,10 @@
-"""The DDP smoke check behind `nox -s ddp_smoke` (tooling spec §6.1; issue 4 item 8).
+"""The DDP smoke check behind `nox -s ddp_smoke`: a CI tool, not part of the `luseg` package.
 
-    python -m luseg.training.ddp_check make-data DIR            # a toy LunarSeg-layout dataset (seconds)
+    python tools/ddp_check.py make-data DIR          # a toy LunarSeg-layout dataset (seconds)
     torchrun --standalone --nproc-per-node 2 -m luseg.cli train --model luseg_rgb --profile smoke \
         --data DIR --out RUNS/luseg_rgb --set train.epochs=4
     torchrun --standalone --nproc-per-node 2 -m luseg.cli evaluate RUNS/luseg_rgb --split test
-    python -m luseg.training.ddp_check verify RUNS/luseg_rgb   # artefacts + exact single-process re-evaluation
+    python tools/ddp_check.py verify RUNS/luseg_rgb  # artefacts + exact single-process re-evaluation
 
 `verify` checks what a 2-process run must leave behind: DONE, a safe-loading config, one
 metrics.jsonl line per epoch with a lower loss at the end than at the start, weights_only
@@ -12,9 +12,8 @@ checkpoints, world_size 2 in env.json, and test counts covering every test image
 re-evaluates best.pt in this single process and requires the confusion matrices (total, per scene,
 per image) to equal the 2-process ones exactly.
 
-The toy dataset: grey noisy ground with dark round craters (class 1) and bright rocks (class 2),
-16-bit millimetre depth that dips in craters and rises on rocks, scenes.csv tags. Small enough to
-train on in seconds, structured enough that the loss falls.
+The toy dataset is `luseg.data.toy.write_toy_dataset`: small enough to train on in seconds, structured
+enough that the loss falls.
 """
 
 from __future__ import annotations
@@ -23,58 +22,13 @@ import argparse
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
+from luseg.data.toy import write_toy_dataset
 from luseg.errors import LusegError
 from luseg.metrics import SplitCounts
 from luseg.runs import Run, read_json
-
-SCENES = ("HF", "HR", "LF", "LR")
-
-
-def write_toy_dataset(
-    root: str | Path,
-    n_train: int = 8,
-    n_val: int = 4,
-    n_test: int = 5,
-    size: tuple[int, int] = (64, 64),
-    seed: int = 0,
-) -> Path:
-    """Write a toy LunarSeg layout (image/, depth/, label/, split files, scenes.csv) under `root`."""
-    root = Path(root)
-    for sub in ("image", "depth", "label"):
-        (root / sub).mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
-    h, w = size
-    yy, xx = np.mgrid[0:h, 0:w]
-    rows, splits = [], {"train": n_train, "validation": n_val, "test": n_test}
-    index = 0
-    for split, n in splits.items():
-        names = []
-        for _ in range(n):
-            name = f"{index:05d}"
-            rgb = np.clip(rng.normal(120, 12, (h, w, 3)), 0, 255)
-            depth = np.tile(np.linspace(20000, 3000, h)[:, None], (1, w))  # far at the top, near below
-            label = np.zeros((h, w), np.uint8)
-            for cls in (1, 2, 1, 2):
-                r = rng.uniform(0.08, 0.18) * min(h, w)
-                cy, cx = rng.uniform(r, h - r), rng.uniform(r, w - r)
-                disc = (yy - cy) ** 2 + (xx - cx) ** 2 < r * r
-                label[disc] = cls
-                rgb[disc] = (45, 45, 50) if cls == 1 else (215, 205, 190)
-                depth[disc] += 400 if cls == 1 else -400
-            label[0, :3] = 255  # a few ignore pixels, as real labels may have
-            cv2.imwrite(str(root / "image" / f"{name}.png"), rgb.astype(np.uint8)[:, :, ::-1])
-            cv2.imwrite(str(root / "depth" / f"{name}.png"), depth.astype(np.uint16))
-            cv2.imwrite(str(root / "label" / f"{name}.png"), label)
-            rows.append(f"{name},{SCENES[index % len(SCENES)]}")
-            names.append(name)
-            index += 1
-        (root / f"{split}.txt").write_text("".join(f"{n}\n" for n in names))
-    (root / "scenes.csv").write_text("name,scene\n" + "".join(f"{r}\n" for r in rows))
-    return root
 
 
 def _fail(message: str) -> None:
@@ -119,9 +73,7 @@ def verify(run_dir: str | Path, world_size: int = 2) -> dict[str, object]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m luseg.training.ddp_check", description=__doc__.splitlines()[0]
-    )
+    parser = argparse.ArgumentParser(prog="python tools/ddp_check.py", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     make = sub.add_parser("make-data", help="write the toy dataset")
     make.add_argument("root", type=Path)
