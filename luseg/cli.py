@@ -1,7 +1,10 @@
 """The `luseg` command line: one sub-command table filled in by the modules that implement them.
 
 Each provider module exposes `register(commands: Commands)`. Providers outside `luseg` (the simulator
-in `data_tools`) are plug-ins loaded by name, so `luseg` never imports them directly (DESIGN §2).
+in `data_tools`) are plug-ins loaded by name, so `luseg` never imports them directly.
+
+Every command handles SIGTERM (what a scheduler or `kill` sends) as it handles Ctrl-C: it stops at a
+safe point, prints one line saying what stopped and how to go on, and exits with 130 (`EXIT_CODES`).
 """
 
 from __future__ import annotations
@@ -12,6 +15,8 @@ from collections.abc import Callable, Sequence
 
 from luseg.errors import LusegError
 from luseg.plugins import import_optional
+from luseg.runs import check_name
+from luseg.training.interrupts import sigterm_as_interrupt
 
 # Modules that add sub-commands, in help order. A provider that is not installed is skipped.
 PROVIDERS = (
@@ -32,6 +37,16 @@ PROVIDERS = (
 
 Handler = Callable[[argparse.Namespace], int | None]
 
+# One code per kind of ending, the same for every command (shown under each command's --help).
+EXIT_CODES = (
+    "Exit codes: 0 done; 1 some of the work failed (listed at the end); 2 a usage or input error, told "
+    "in one line; 130 interrupted by Ctrl-C or SIGTERM: the command stops at a safe point, keeps what "
+    "it finished and says in one line what stopped; rerun the same command to resume."
+)
+# Options whose values name configs (experiments/<kind>/<name>.yaml; comma-separated lists too). A
+# name becomes part of file and folder names, so a path there is refused before the command starts.
+NAMED_OPTIONS = ("model", "profile", "recipe", "dataset")
+
 
 class Commands:
     """Registers `name` (or `group name`, e.g. "data check") with its handler and returns its parser."""
@@ -49,21 +64,40 @@ class Commands:
                 gp = self._sub.add_parser(g, help=f"{g} sub-commands")
                 self._groups[g] = gp.add_subparsers(dest=f"{g}_command", metavar="COMMAND", required=True)
             sub = self._groups[g]
-        parser = sub.add_parser(leaf, help=help, description=help)
+        parser = sub.add_parser(leaf, help=help, description=help, epilog=EXIT_CODES)
         parser.set_defaults(handler=handler)
         return parser
 
 
 def build_parser(providers: Sequence[str] = PROVIDERS) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="luseg", description="LuSeg lunar RGB-D obstacle segmentation: simulate, train, compare, view."
-    )
+        prog="luseg", epilog=EXIT_CODES,
+        description="LuSeg lunar RGB-D obstacle segmentation: simulate, train, compare, view.",
+    )  # fmt: skip
     commands = Commands(parser)
     for name in providers:
         module = import_optional(name)
         if module is not None:
             module.register(commands)
     return parser
+
+
+def check_names(args: argparse.Namespace) -> None:
+    """Refuse a path given where an option names a config (`NAMED_OPTIONS`): one line, exit 2."""
+    for dest in NAMED_OPTIONS:
+        value = getattr(args, dest, None)
+        if isinstance(value, str):
+            for part in value.split(","):
+                check_name(part.strip(), f"--{dest}")
+
+
+def interrupted(args: argparse.Namespace, err: KeyboardInterrupt) -> str:
+    """The one line of an interrupted command: its own message (a training run says what last.pt
+    holds), else which command stopped and how to go on."""
+    text = str(err).strip()
+    if text.startswith("interrupted"):
+        return text.splitlines()[0]
+    return f"interrupted: luseg {args.command} stopped at a safe point; rerun the same command to resume"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -73,12 +107,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 1
     try:
-        return int(args.handler(args) or 0)
+        with sigterm_as_interrupt():  # a scheduler's SIGTERM ends the command the way Ctrl-C does
+            check_names(args)
+            return int(args.handler(args) or 0)
     except LusegError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
+    except KeyboardInterrupt as err:
+        print(interrupted(args, err), file=sys.stderr)
         return 130
 
 

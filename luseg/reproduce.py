@@ -1,7 +1,8 @@
 """The main job: `luseg reproduce` (what `nox -s reproduce_tables` runs) — data, sweeps, tables.
 
-1. Generate every simulated dataset the sweeps need and that is missing (the simulator's arguments that
-   the dataset YAML gives for the profile; `luseg.experiment.datasets.generate`).
+1. Generate every simulated dataset the sweeps need that is missing or was cut short (the simulator's
+   arguments that the dataset YAML gives for the profile; `luseg.experiment.datasets.ensure_dataset`),
+   each under its folder's lock.
 2. Train and evaluate every run of the sweeps (as `luseg sweep`: skips finished runs, resumes started
    ones, goes on past a failed run and fails at the end). With `--jobs N` (default on a CPU: one job per
    core), N one-thread worker processes train side by side (`luseg.experiment.parallel`); the run-folder
@@ -9,7 +10,14 @@
    see a quiet machine.
 3. Rebuild Tables I–V and the figures from the run artefacts (`luseg report`).
 
-Rerunning after an interruption continues where it stopped. The default profile is `cpu`; the tables go
+Rerunning after an interruption continues where it stopped. Two `luseg reproduce` in one folder share
+the work: the second waits for a dataset the first is simulating (one line naming its PID), the two
+leapfrog through the runs (run-folder locks) and the bench (the bench file's lock), and each item is
+done once. Ctrl-C or SIGTERM stops the workers at a safe point (`luseg.experiment.parallel`) and exits
+130; a worker that dies is told in one line, and its run is taken up by the last pass: the exit code is
+non-zero only when that run is still unfinished at the end.
+
+The default profile is `cpu`; the tables go
 to `reports/` for `cpu` (the committed ones) and to `reports/<profile>/` for the others, so a smoke run
 never overwrites the committed tables.
 """
@@ -24,11 +32,12 @@ from typing import Any
 
 from luseg.config import EXPERIMENTS
 from luseg.errors import LusegError
-from luseg.experiment.datasets import generate, simulate_hint
+from luseg.experiment.datasets import ensure_dataset
 from luseg.experiment.execute import run_plan
-from luseg.experiment.parallel import run_workers
-from luseg.experiment.plan import build_plan
+from luseg.experiment.parallel import Death, run_workers
+from luseg.experiment.plan import Plan, build_plan
 from luseg.report.cli import write_report
+from luseg.runs import Run, check_name
 
 SWEEPS = ("main", "per_scene", "ablation", "runtime")
 
@@ -40,6 +49,10 @@ def sweep_files(npo_root: str | None, experiments: Path = EXPERIMENTS) -> list[P
 
 def default_reports(profile: str) -> Path:
     return Path("reports") if profile == "cpu" else Path("reports") / profile
+
+
+def say(text: str) -> None:
+    print(f"[reproduce] {text}", flush=True)
 
 
 def reproduce(
@@ -54,28 +67,45 @@ def reproduce(
 ) -> int:
     """Run the whole pipeline for `profile`; returns the exit code (non-zero if any run failed)."""
     start = time.perf_counter()
-    reports = reports or default_reports(profile)
+    reports = reports or default_reports(check_name(profile, "--profile"))
     sweeps = sweep_files(npo_root, experiments)
     plan = build_plan(sweeps, profile, npo_root=npo_root, experiments=experiments)
-    missing = plan.missing_simulated()
-    for ds, root in missing:
-        print(f"[reproduce] {simulate_hint(ds, profile, root)}", flush=True)
-        summary = generate(ds, profile, root)
-        print(f"[reproduce] wrote {summary.get('frames')} frames to {root}", flush=True)
-    if missing:  # planned again: the manifests record what the simulator wrote
+    if make_data(plan, profile):  # planned again: the manifests record what the simulator wrote
         plan = build_plan(sweeps, profile, npo_root=npo_root, experiments=experiments)
     jobs = default_jobs(device) if jobs is None else jobs
-    code = 0
+    code, dead = 0, []
     if jobs > 1:
-        print(f"[reproduce] luseg sweep ({profile}) into {runs_root}: {jobs} shards in parallel", flush=True)
-        code = run_workers(plan, jobs, runs_root=runs_root, device=device, experiments=experiments)
-    print(f"[reproduce] luseg sweep ({profile}) into {runs_root}", flush=True)
+        say(f"luseg sweep ({profile}) into {runs_root}: {jobs} shards in parallel")
+        code, dead = run_workers(plan, jobs, runs_root=runs_root, device=device, experiments=experiments)
+    say(f"luseg sweep ({profile}) into {runs_root}")
     code = run_plan(plan, runs_root=runs_root, device=device, experiments=experiments) or code
-    print(f"[reproduce] luseg report --runs {runs_root} --out {reports} --profile {profile}", flush=True)
+    code = max(code, lost_work(dead))
+    say(f"luseg report --runs {runs_root} --out {reports} --profile {profile}")
     for path in write_report(runs_root, reports, profile):
         print(f"wrote {path}")
     minutes = (time.perf_counter() - start) / 60
-    print(f"[reproduce] profile {profile} finished in {minutes:.1f} min (exit code {code})", flush=True)
+    say(f"profile {profile} finished in {minutes:.1f} min (exit code {code})")
+    return code
+
+
+def make_data(plan: Plan, profile: str) -> bool:
+    """Generate each simulated dataset the plan needs that is not ready; whether there was any. Under
+    the folder's lock: a second `luseg reproduce` waits for the first (one line), then finds it ready."""
+    todo = plan.missing_simulated()
+    for ds, root in todo:
+        summary = ensure_dataset(ds, profile, root, say)
+        if summary is not None:
+            say(f"wrote {summary.get('frames')} frames to {root}")
+    return bool(todo)
+
+
+def lost_work(dead: list[Death]) -> int:
+    """1 when a run a dead worker held is still unfinished after the last pass (told in one line), else 0."""
+    code = 0
+    for death in dead:
+        if death.held is not None and not Run(death.held).is_done():
+            say(f"{death.held}: not finished after {death.line()}; rerun the same command")
+            code = 1
     return code
 
 

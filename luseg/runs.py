@@ -60,6 +60,17 @@ NON_SEMANTIC = (
     "threads",
     "viz",
 )
+"""Config keys that decide where and how fast a run is computed, not what it computes.
+
+`threads` is here on purpose: the thread count changes only the order of float summations inside
+a kernel, so two runs that differ only in it train the same model to within rounding, and one run
+id stands for both (a sweep trained with 2 threads and a `reproduce` worker with 1 find each other's
+run). The count a run used is recorded in its env.json and timing.json (`run_threads` reads it), so a
+report can flag a table whose rows were trained with different counts.
+"""
+
+# Names that become file or folder names (model, recipe, profile and dataset configs): never paths.
+NAME_RULE = "letters, digits, '_', '-' and '.', not starting with '.'"
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
@@ -133,7 +144,30 @@ def imported_label(cfg: Mapping[str, Any]) -> str | None:
 
 def run_id(cfg: Mapping[str, Any]) -> str:
     """`<model>-<hash>`: the model's config name and a short hash of the semantic config."""
-    return f"{model_label(cfg)}-{config_hash(semantic_config(cfg))}"
+    return f"{check_name(model_label(cfg), 'model config')}-{config_hash(semantic_config(cfg))}"
+
+
+def check_name(value: Any, what: str) -> str:
+    """`value` if it is a plain name (`NAME_RULE`), else one LusegError: a config name picks a file
+    inside the config folder and becomes part of run folder names, so a path there (`../x/potcrackseg`)
+    would read and write outside them."""
+    text = str(value)
+    if not text or text.startswith(".") or not all(c.isalnum() or c in "_-." for c in text):
+        raise LusegError(f"{what} {text!r}: expected a name ({NAME_RULE}), not a path")
+    return text
+
+
+def run_threads(path: str | Path) -> int | None:
+    """The CPU thread count the run at `path` trained with: timing.json's (written at the end), else
+    env.json's (at the start); None when neither records it."""
+    for file in (Run(path).timing, Run(path).env):
+        try:
+            value = read_json(file).get("threads") if file.is_file() else None
+        except (LusegError, AttributeError):  # unreadable, or not a JSON object
+            value = None
+        if isinstance(value, int) and not isinstance(value, bool) and value > 0:
+            return value
+    return None
 
 
 # --- the run folder --------------------------------------------------------------------------------
@@ -261,15 +295,19 @@ def finished_copy(
 # --- one owner per run folder ----------------------------------------------------------------------
 
 LOCK_FILE = ".lock"
-_HELD: dict[str, list[int]] = {}  # resolved run folder -> [fd, depth]: this process's locks
+_HELD: dict[str, list[int]] = {}  # resolved lock file -> [fd, depth]: this process's locks
 
 
 class RunBusy(LusegError):
-    """Another process holds the run folder's lock (it is training or evaluating that run)."""
+    """Another process holds a folder's lock (it is training or evaluating that run, simulating that
+    dataset, measuring that bench file). `label` says what the folder is; `lock_file` is the lock's name."""
 
-    def __init__(self, path: Path, pid: int | None) -> None:
-        self.path, self.pid = Path(path), pid
-        super().__init__(f"run folder {path} is in use by PID {pid if pid else 'unknown'}")
+    def __init__(
+        self, path: Path, pid: int | None, label: str | None = None, lock_file: str = LOCK_FILE
+    ) -> None:
+        self.path, self.pid, self.lock_file = Path(path), pid, lock_file
+        self.label = label or f"run folder {path}"
+        super().__init__(f"{self.label} is in use by PID {pid if pid else 'unknown'}")
 
 
 def _holder(fd: int) -> int | None:
@@ -283,19 +321,18 @@ def _holder(fd: int) -> int | None:
 
 
 @contextlib.contextmanager
-def run_lock(path: str | Path, wait: bool = False) -> Iterator[None]:
-    """Hold the exclusive lock of run folder `path` (created if missing) for the block.
+def folder_lock(
+    path: str | Path, wait: bool = False, *, lock_file: str = LOCK_FILE, label: str | None = None
+) -> Iterator[None]:
+    """Hold the exclusive flock on `<path>/<lock_file>` (the folder is created if missing) for the block.
 
-    `flock` on `<run>/.lock`: the OS releases it when the process exits in any way (kill -9 included),
-    so a lock is never stale. Another holder: RunBusy ("run folder RUN is in use by PID N") and nothing
-    is changed, or with `wait` block until it is free. Re-entrant within one process (a Stage II run
-    trains its teacher while holding its own folder; an evaluation inside a training). On taking the
-    lock, the temporary files of atomic writes that a crash left behind are removed: only the owner
-    writes, so none of them can be in use. The lock file stays (removing it would let two processes
-    lock two different files).
+    The OS releases it when the process exits in any way (kill -9 included), so a lock is never stale.
+    Another holder: RunBusy ("<label> is in use by PID N") and nothing is changed, or with `wait`
+    block until it is free. Re-entrant within one process. The lock file stays (removing it would let
+    two processes lock two different files).
     """
     folder = Path(path)
-    key = str(folder.resolve())
+    key = str(folder.resolve() / lock_file)
     if key in _HELD or fcntl is None:
         if key in _HELD:
             _HELD[key][1] += 1
@@ -306,13 +343,13 @@ def run_lock(path: str | Path, wait: bool = False) -> Iterator[None]:
                 _HELD[key][1] -= 1
         return
     folder.mkdir(parents=True, exist_ok=True)
-    fd = os.open(folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o666)
+    fd = os.open(folder / lock_file, os.O_RDWR | os.O_CREAT, 0o666)
     try:
         fcntl.flock(fd, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         pid = _holder(fd)
         os.close(fd)
-        raise RunBusy(folder, pid) from None
+        raise RunBusy(folder, pid, label, lock_file) from None
     except BaseException:
         os.close(fd)
         raise
@@ -320,17 +357,33 @@ def run_lock(path: str | Path, wait: bool = False) -> Iterator[None]:
     try:
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        for sub in (folder, folder / "checkpoints", folder / "eval"):
-            remove_stale_temporaries(sub)
         yield
     finally:
         del _HELD[key]
         os.close(fd)  # releases the lock
 
 
-def wait_for_run(path: str | Path) -> None:
-    """Block until no other process holds run folder `path` (returns at once when it is free)."""
-    with run_lock(path, wait=True):
+@contextlib.contextmanager
+def run_lock(path: str | Path, wait: bool = False) -> Iterator[None]:
+    """Hold the exclusive lock of run folder `path` (`folder_lock` on `<run>/.lock`) for the block.
+
+    Another holder: RunBusy ("run folder RUN is in use by PID N"), or with `wait` block until it is
+    free. Re-entrant within one process (a Stage II run trains its teacher while holding its own
+    folder; an evaluation inside a training). On taking the lock, the temporary files of atomic writes
+    that a crash left behind are removed: only the owner writes, so none of them can be in use.
+    """
+    folder = Path(path)
+    first = str(folder.resolve() / LOCK_FILE) not in _HELD
+    with folder_lock(folder, wait):
+        if first:
+            for sub in (folder, folder / "checkpoints", folder / "eval"):
+                remove_stale_temporaries(sub)
+        yield
+
+
+def wait_for_run(path: str | Path, lock_file: str = LOCK_FILE) -> None:
+    """Block until no other process holds the lock of folder `path` (returns at once when it is free)."""
+    with folder_lock(path, wait=True, lock_file=lock_file):
         pass
 
 

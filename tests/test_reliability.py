@@ -191,7 +191,13 @@ def test_two_launches_of_one_sweep_train_each_run_once(setup, tmp_path):
             p.kill() if p.poll() is None else None
     assert [p.returncode for p in procs] == [0, 0], outputs
     text = "\n".join(out for out, _ in outputs)
-    assert "is in use by PID" in text and "coming back to it" in text and "waiting for" in text
+    assert "skipped: in use by PID" in text and "coming back to it" in text and "waiting for PID" in text
+    for out, _ in outputs:  # a run another launch holds is never announced as "training" first
+        lines = out.splitlines()
+        for i, line in enumerate(lines):
+            if "skipped: in use by PID" in line:
+                item = line.split(":")[0]
+                assert not any(x.startswith(item) and ": training" in x for x in lines[:i]), out
     assert sum(out.count("sweep: 1 run now, 1 already done") for out, _ in outputs) == 2
     for folder in folders():
         run = Run(folder)

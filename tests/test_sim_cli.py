@@ -1,4 +1,5 @@
-"""`luseg simulate`, `luseg data stats`, `luseg data preview`: layout, splits, determinism (issue 3)."""
+"""`luseg simulate`, `luseg data stats`, `luseg data preview`: layout, splits, determinism, and what an
+interrupted or killed run leaves (real processes: Ctrl-C, SIGTERM, kill -9 of the run or of one worker)."""
 
 import csv
 import json
@@ -12,10 +13,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from processes import assert_all_gone, descendants, stop, wait_until
 
 from data_tools.sim import plan as planning
 from data_tools.sim.scenes import load_presets
 from luseg.cli import main
+from luseg.experiment.datasets import dataset_state
 
 # A small terrain and image keep every run to seconds; the rules exercised are those of the full size.
 TINY = """
@@ -205,3 +208,87 @@ def test_interrupted_run_leaves_no_torn_files(tmp_path, tiny_config, sig):
         json.loads(p.read_text())
     if sig == signal.SIGINT:
         assert not [p for p in out.rglob("*") if ".tmp-" in p.name]  # temporaries cleaned up
+
+
+def test_a_run_killed_with_sigkill_is_resumed_by_the_same_command(tmp_path, tiny_config, capsys):
+    out = tmp_path / "sim"
+    args = ["simulate", "--out", str(out), "--frames", "60", "--size", "32x32", "--seed", "3", "--workers", "1",
+            "--config", str(tiny_config), "--quiet"]  # fmt: skip
+    proc = subprocess.Popen([sys.executable, "-m", "luseg.cli", *args], stderr=subprocess.DEVNULL)
+    try:
+        wait_until(lambda: len(list((out / "meta").glob("*.json"))) >= 7, [proc], "simulation under way")
+        proc.kill()
+        proc.wait(timeout=30)
+    finally:
+        stop(proc)
+    assert dataset_state(out) == "incomplete"  # no simulate.json: no sweep trains on it
+    kept = {p.name: p.stat().st_mtime_ns for p in (out / "image").glob("*.png")}
+    assert main(args) == 0  # no --overwrite needed: the folder never was a dataset
+    err = capsys.readouterr().err
+    assert "resuming" in err and "terrains are already written" in err
+    assert dataset_state(out) == "ready" and len(list((out / "image").glob("*.png"))) == 60
+    # The frames of whole terrains were kept as they were (only the last, partial terrain was redone).
+    assert sum((out / "image" / name).stat().st_mtime_ns == t for name, t in kept.items()) >= 6
+    assert main(["data", "check", str(out), "--layout", "lunarseg", "--quiet"]) == 0
+
+
+def _simulating(tmp_path: Path, tiny_config: Path) -> tuple[subprocess.Popen, Path]:
+    """`luseg simulate` with two workers, once its first frames are on disk."""
+    out = tmp_path / "sim"
+    cmd = [sys.executable, "-m", "luseg.cli", "simulate", "--out", str(out), "--frames", "600", "--size", "32x32",
+           "--config", str(tiny_config), "--workers", "2", "--quiet"]  # fmt: skip
+    reset = lambda: signal.signal(signal.SIGINT, signal.SIG_DFL)  # noqa: E731
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=reset
+    )
+    wait_until(lambda: len(list((out / "meta").glob("*.json"))) >= 4, [proc], "simulation under way")
+    return proc, out
+
+
+def _pool_workers(pid: int) -> list:
+    return [c for c in descendants(pid) if "spawn_main" in " ".join(c.cmdline())]
+
+
+def test_sigterm_stops_the_workers_in_one_line(tmp_path, tiny_config):
+    proc, out = _simulating(tmp_path, tiny_config)
+    try:
+        children = descendants(proc.pid)
+        assert len(_pool_workers(proc.pid)) == 2
+        proc.send_signal(signal.SIGTERM)  # what a scheduler sends
+        _, err = proc.communicate(timeout=30)
+    finally:
+        stop(proc)
+    assert proc.returncode == 130
+    assert err.strip() == (
+        f"interrupted: {out} is incomplete (no simulate.json yet; nothing trains on it); "
+        "rerun the same command to finish it"
+    )  # the whole of stderr: no leaked-semaphore warning either
+    assert_all_gone(children)
+    assert dataset_state(out) == "incomplete"
+
+
+def test_a_killed_pool_worker_fails_the_run_naming_its_terrain(tmp_path, tiny_config):
+    proc, out = _simulating(tmp_path, tiny_config)
+    try:
+        children = descendants(proc.pid)
+        victim = _pool_workers(proc.pid)[0]
+        victim.kill()
+        _, err = proc.communicate(timeout=30)  # the pool used to wait for it forever
+    finally:
+        stop(proc)
+    assert proc.returncode == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(
+        f"error: simulation worker PID {victim.pid} died (killed by SIGKILL) while rendering terrain "
+    ), err
+    assert lines[0].endswith("frames); rerun the same command to finish the dataset")
+    assert_all_gone(children)
+    assert dataset_state(out) == "incomplete"
+
+
+def test_the_dataset_markers_are_the_ones_luseg_reads():
+    """luseg reaches the simulator only as a plug-in, so it names the manifest and the marker itself."""
+    from data_tools.sim import writer
+    from luseg.experiment import datasets
+
+    assert (datasets.SIM_MANIFEST, datasets.SIM_DONE) == (writer.MANIFEST, writer.DONE_FILE)

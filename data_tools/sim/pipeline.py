@@ -6,6 +6,7 @@ order on any number of workers and produce byte-identical files (specs/simulator
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -162,3 +163,17 @@ def run_job(job: TerrainJob, out: str, tick: Callable[[int], None] | None = None
         "cpu": timings,
         "wall": wall,
     }
+
+
+def finished_job(job: TerrainJob, out: str | Path) -> dict | None:
+    """`run_job`'s result for a job whose every frame an earlier, cut-short run already wrote (files are
+    whole or absent: writer.atomic_write), with its class pixel counts read back; None if any is missing."""
+    root, counts = Path(out), {}
+    for name in job.names:
+        if not all((root / rel).is_file() for rel in writer.frame_files([name])):
+            return None
+        try:
+            counts[name] = json.loads((root / "meta" / f"{name}.json").read_text())["labels"]["class_pixels"]
+        except (OSError, ValueError, KeyError, TypeError):
+            return None
+    return {"index": job.index, "family": job.family, "counts": counts, "seconds": 0.0, "cpu": {}, "wall": {}}

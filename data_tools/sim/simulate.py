@@ -3,20 +3,27 @@
 Terrains (one rover trajectory each) are rendered by a process pool; every random number is derived from
 (seed, terrain index[, frame index]), so the same arguments give byte-identical image/depth/label files
 whatever `--workers` is. Frames are written atomically as they come; split files, per-scene split files and
-`scenes.csv` are written last, so a folder without them is an interrupted run.
+`scenes.csv` follow, and `simulate.json` comes last: a folder without it is a run still going or one cut short
+(no sweep trains on it), and the same command resumes it, keeping the terrains whose frames are all written
+(data_tools.sim.writer). While it writes, the run holds the dataset folder's lock
+(`luseg.experiment.locks.dataset_lock`): a second `luseg simulate` into the same folder is refused in one
+line naming the PID, and `luseg reproduce` waits for it. Ctrl-C and SIGTERM stop the workers and say so in
+one line (exit 130).
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
+import sys
 import time
 from pathlib import Path
 
 from data_tools.sim import labels, scenes, writer
 from data_tools.sim import plan as planning
-from data_tools.sim.pipeline import DATASET, TerrainJob
+from data_tools.sim.pipeline import DATASET, TerrainJob, finished_job
 from data_tools.sim.pool import run_jobs
 from luseg.config import config_hash
 from luseg.errors import LusegError
@@ -92,39 +99,33 @@ def simulate(
     plans = planning.build_plan(frames, families, defaults["mix"], defaults["splits"], fpt, split)
     splits = planning.assign_splits(plans, defaults["splits"], seed)
     scene_of = {n: p.family for p in plans for n in p.names}
-    root = Path(out)
-    # The manifest (every file this run writes) goes down before the first frame, so --overwrite can
-    # later replace exactly this dataset, even an interrupted one (data_tools.sim.writer).
-    planned = [*writer.frame_files(scene_of), *writer.index_files(splits, scene_of), "simulate.json"]
-    writer.prepare_out(root, overwrite, planned)
     jobs = [TerrainJob(p.index, p.family, p.names, int(seed), params[p.family]) for p in plans]
-    t0 = time.perf_counter()
-    try:
-        results = run_jobs(jobs, str(root), workers, progress, on_tick)
-    except BaseException:
-        writer.remove_temporaries(root, planned)
-        raise
-    seconds = time.perf_counter() - t0
-    writer.write_index(root, splits, scene_of)
-    summary = _summary(results, plans, splits, families)
-    record = {
-        "dataset": DATASET,
-        "frames": frames,
-        "scenes": families,
-        "size": [size[1], size[0]] if size else None,  # [W, H]: the record the report reads as W×H
-        "seed": int(seed),
-        "split": split,
-        "clearance_m": _effective_clearance(params),  # what the labels used: --clearance-m or the presets'
-        "frames_per_terrain": fpt,
-        "terrains": len(plans),
-        "config": str(config) if config else None,
-        "presets_hash": config_hash(presets),
-        "presets": presets,
-        **summary,
-    }
-    writer.atomic_write(
-        root / "simulate.json", (json.dumps(record, indent=1, sort_keys=True) + "\n").encode()
-    )
+    request = config_hash({"jobs": [(j.index, j.names, j.params) for j in jobs], "split": split,
+                           "seed": int(seed), "code": _code_hash()}, length=16)  # fmt: skip
+    from luseg.experiment.locks import dataset_lock  # (loads torch: not at import, see SIZE_RANGE)
+
+    with dataset_lock(out):
+        t0 = time.perf_counter()
+        results = _write_frames(
+            Path(out), jobs, splits, scene_of, request, overwrite, (workers, progress, on_tick)
+        )
+        seconds = time.perf_counter() - t0
+        summary = _summary(results, plans, splits, families)
+        _write_record(Path(out), {
+            "dataset": DATASET,
+            "frames": frames,
+            "scenes": families,
+            "size": [size[1], size[0]] if size else None,  # [W, H]: the record the report reads as W×H
+            "seed": int(seed),
+            "split": split,
+            "clearance_m": _effective_clearance(params),  # what the labels used: --clearance-m or the presets'
+            "frames_per_terrain": fpt,
+            "terrains": len(plans),
+            "config": str(config) if config else None,
+            "presets_hash": config_hash(presets),
+            "presets": presets,
+            **summary,
+        })  # fmt: skip
     return {
         **summary,
         "seconds": seconds,
@@ -134,6 +135,47 @@ def simulate(
         "cpu_stages": _stage_sums(results, "cpu"),
         "wall_stages": _stage_sums(results, "wall"),
     }
+
+
+def _write_frames(
+    root: Path, jobs: list[TerrainJob], splits, scene_of, request: str, overwrite: bool, pool
+) -> list[dict]:
+    """Every job's frames, then the split files: resumed where a cut-short run of the same request left
+    off. `pool` is run_jobs' (workers, progress, on_tick). An interrupt is one line (what is left, what to do)."""
+    # The manifest (every file this run writes) goes down before the first frame, so --overwrite can
+    # later replace exactly this dataset, even an interrupted one (data_tools.sim.writer).
+    planned = [*writer.frame_files(scene_of), *writer.index_files(splits, scene_of), writer.DONE_FILE]
+    kept = []
+    if writer.prepare_out(root, overwrite, planned, request):
+        kept = [r for r in (finished_job(j, root) for j in jobs) if r is not None]
+        print(f"resuming {root}: {len(kept)} of {len(jobs)} terrains are already written", file=sys.stderr)
+    done = {r["index"] for r in kept}
+    try:
+        results = kept + run_jobs([j for j in jobs if j.index not in done], str(root), *pool)
+    except BaseException as err:
+        writer.remove_temporaries(root, planned)
+        if isinstance(err, KeyboardInterrupt):
+            raise KeyboardInterrupt(
+                f"interrupted: {root} is incomplete (no {writer.DONE_FILE} yet; nothing trains on it); "
+                "rerun the same command to finish it"
+            ) from None
+        raise
+    writer.write_index(root, splits, scene_of)
+    return sorted(results, key=lambda r: r["index"])
+
+
+def _write_record(root: Path, record: dict) -> None:
+    """simulate.json, the completion marker: written after every other file of the dataset."""
+    text = json.dumps(record, indent=1, sort_keys=True) + "\n"
+    writer.atomic_write(root / writer.DONE_FILE, text.encode())
+
+
+def _code_hash() -> str:
+    """A hash of the simulator's source files: a resumed run keeps only frames this same code made."""
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).parent.glob("*.py")):
+        h.update(path.name.encode() + path.read_bytes())
+    return h.hexdigest()[:16]
 
 
 def _stage_sums(results: list[dict], key: str) -> dict[str, float]:

@@ -9,6 +9,11 @@ Before the first frame, `simulate-manifest.json` lists every file the run is abo
 a folder "a dataset this simulator wrote": `--overwrite` removes exactly the files it lists (and their
 temporaries), a non-empty folder without one is refused, and nothing else in the folder is ever removed or
 replaced (a planned file that already exists and is not listed stops the run before it starts).
+
+`simulate.json` (`DONE_FILE`, the run's record) is written after every other file: a folder with the manifest
+and without it is a run still going or one cut short, never a dataset to train on. Rerunning the same command
+into it resumes it: the manifest records the request (a hash of the arguments, presets and simulator code), and
+for the same request the frames already whole are kept. Another request, or `--overwrite`, starts it afresh.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from luseg.errors import LusegError
 
 MANIFEST = "simulate-manifest.json"
 MANIFEST_SCHEMA = "luseg.simulate-manifest/1"
+DONE_FILE = "simulate.json"  # the completion marker: written last (data_tools.sim.simulate)
 
 SUBDIRS = ("image", "depth", "label", "meta")
 SPLITS = ("train", "validation", "test")
@@ -92,16 +98,27 @@ def read_manifest(out: Path) -> list[str] | None:
     return files
 
 
-def write_manifest(out: Path, files: list[str]) -> None:
-    record = {"schema": MANIFEST_SCHEMA, "files": files}
+def manifest_request(out: Path) -> str | None:
+    """The request hash the manifest in `out` records (None: none, or a manifest from before requests)."""
+    try:
+        data = json.loads((out / MANIFEST).read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return data.get("request") if isinstance(data, dict) else None
+
+
+def write_manifest(out: Path, files: list[str], request: str | None = None) -> None:
+    record = {"schema": MANIFEST_SCHEMA, "files": files, "request": request}
     atomic_write(out / MANIFEST, (json.dumps(record, indent=0) + "\n").encode())
 
 
-def prepare_out(out: Path, overwrite: bool, planned: list[str] = ()) -> None:
+def prepare_out(out: Path, overwrite: bool, planned: list[str] = (), request: str | None = None) -> bool:
     """Make `out` ready for a dataset of the `planned` files and write its manifest (module docstring).
+    Returns True when it resumes a run of the same `request` that was cut short (its files are kept).
 
-    An empty or new folder is used as it is. A folder holding a manifest is replaced with `overwrite`:
-    the files it lists are removed, nothing else. Any other non-empty folder is refused.
+    An empty or new folder is used as it is. A folder holding a complete dataset is replaced with
+    `overwrite`, an incomplete one always: the files its manifest lists are removed, nothing else. Any
+    other non-empty folder is refused.
     """
     if out.exists() and not out.is_dir():
         raise LusegError(f"{out}: exists and is not a folder")
@@ -112,8 +129,18 @@ def prepare_out(out: Path, overwrite: bool, planned: list[str] = ()) -> None:
                 f"{out}: folder is not empty and holds no dataset written by `luseg simulate` (no {MANIFEST}); "
                 "--overwrite replaces only such a dataset: choose an empty or new folder"
             )
-        if not overwrite:
+        complete = (out / DONE_FILE).is_file()
+        if complete and not overwrite:
             raise LusegError(f"{out}: holds a simulated dataset (pass --overwrite to replace it)")
+        if (
+            not complete
+            and not overwrite
+            and request
+            and manifest_request(out) == request
+            and old == list(planned)
+        ):
+            remove_temporaries(out, old)
+            return True
     ours = set(old or ())
     clash = next((rel for rel in planned if rel not in ours and (out / rel).exists()), None)
     if clash is not None:
@@ -122,12 +149,14 @@ def prepare_out(out: Path, overwrite: bool, planned: list[str] = ()) -> None:
         clear_dataset(out, old)
     for sub in SUBDIRS:
         (out / sub).mkdir(parents=True, exist_ok=True)
-    write_manifest(out, list(planned))
+    write_manifest(out, list(planned), request)
+    return False
 
 
 def clear_dataset(out: Path, files: list[str]) -> None:
-    """Remove the listed files of a previous dataset in `out`, their temporaries, then the manifest."""
-    for rel in files:
+    """Remove the listed files of a previous dataset in `out`, their temporaries, then the manifest.
+    The completion marker goes first, so the folder never looks complete while files are missing."""
+    for rel in sorted(files, key=lambda rel: rel != DONE_FILE):
         p = out / rel
         if p.is_file() or p.is_symlink():
             p.unlink()

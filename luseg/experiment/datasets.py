@@ -8,6 +8,12 @@ error that prints the `luseg simulate` line (`simulate_hint`); `luseg reproduce`
 (`generate`), calling the simulator of `data_tools` as a plug-in (DESIGN §2: `luseg` never imports
 `data_tools` directly).
 
+A simulated dataset is complete or it is not there: the simulator lists its files in a manifest
+before the first frame and writes simulate.json after the last one (`dataset_state`). A folder with the
+manifest and no simulate.json is being written or was cut short: no sweep trains on it, and
+`ensure_dataset` (what `luseg reproduce` calls) makes it again, under the folder's lock
+(`luseg.experiment.locks.dataset_lock`), so a second caller waits and then finds it ready.
+
 Run ids hash the config, not the data, so a sweep manifest records the dataset (`dataset_record`) with
 the description the generator left in its folder (`dataset_meta`).
 """
@@ -16,12 +22,13 @@ from __future__ import annotations
 
 import inspect
 import shlex
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 from luseg.config import EXPERIMENTS, load_yaml
 from luseg.errors import LusegError
+from luseg.experiment.locks import dataset_lock, lock_or_wait
 from luseg.experiment.spec import check_keys, fail
 from luseg.plugins import import_optional
 from luseg.runs import read_json
@@ -31,6 +38,10 @@ DATASET_KEYS = {"name", "release", "layout", "description", "scenes", "profiles"
 # `luseg simulate` writes simulate.json (data_tools/sim/simulate.py): deterministic, no timestamps.
 META_FILES = ("simulate.json", "meta/dataset.json", "dataset.json")
 SIMULATOR = "data_tools.sim.simulate"
+# What `luseg simulate` writes first (the list of its files) and last (its record: the completion
+# marker); data_tools.sim.writer names them too (luseg reaches the simulator only as a plug-in).
+SIM_MANIFEST = "simulate-manifest.json"
+SIM_DONE = "simulate.json"
 # `simulate:` keys are `luseg simulate` flags; these are spelled differently as simulate() parameters.
 SIMULATE_PARAMETERS = {"scenes": "scene_list", "clearance_m": "clearance"}
 
@@ -108,6 +119,36 @@ def generate(dataset: Mapping[str, Any], profile: str, root: str | Path) -> dict
     except TypeError as err:
         raise fail(dataset["file"], f"profiles.{profile}.simulate: {err}") from None
     return sim.simulate(root, **kwargs)
+
+
+def dataset_state(root: str | Path) -> str:
+    """absent (no folder, or an empty one) | incomplete (a simulation is writing it or was cut short:
+    its manifest is there, its simulate.json not yet) | ready."""
+    root = Path(root)
+    if not root.is_dir() or not any(root.iterdir()):
+        return "absent"
+    if (root / SIM_MANIFEST).is_file() and not (root / SIM_DONE).is_file():
+        return "incomplete"
+    return "ready"
+
+
+def ensure_dataset(
+    dataset: Mapping[str, Any], profile: str, root: str | Path, say: Callable[[str], None]
+) -> dict[str, Any] | None:
+    """Generate simulated `dataset` into `root` unless it is ready there; returns the simulator's
+    summary (None: it was ready). Holds the folder's lock: a second caller says one line naming the
+    PID it waits for, then finds the dataset ready."""
+    with lock_or_wait(lambda wait: dataset_lock(root, wait), say):
+        state = dataset_state(root)
+        if state == "ready":
+            return None
+        cut = (
+            " (an earlier simulation into it was cut short: it is finished now)"
+            if state == "incomplete"
+            else ""
+        )
+        say(f"{simulate_hint(dataset, profile, str(root))}{cut}")
+        return generate(dataset, profile, root)
 
 
 def dataset_meta(root: str | Path) -> tuple[dict[str, Any] | None, str | None]:

@@ -5,19 +5,23 @@
   that lists it, so sweeps may run in any order; a started run is resumed by the trainer (from
   checkpoints/last.pt); a failing run is reported and the sweep goes on; runs whose teacher failed are
   skipped; all failures are listed at the end and the exit code is 1.
-- **One process per run.** A run whose folder another process holds (another shard, or the same sweep
-  launched twice: `luseg.runs.run_lock`) is put off with a line naming that process; the sweep comes
-  back to it at the end, waits until it is free, then finds it DONE or resumes it. So two launches of
-  the same sweep train every run once, and N launches leapfrog through the plan (`luseg reproduce --jobs`).
+- **One process per run.** Before it says it trains an item, the sweep takes the item's locks (its run
+  folder and its unfinished teacher's: `luseg.runs.run_lock`; a bench file's: `luseg.experiment.locks`).
+  An item another process holds (another shard, or the same sweep launched twice) is put off with one
+  line naming that PID; the sweep comes back to it at the end, waits until it is free, then finds it
+  DONE or resumes it. So two launches of the same sweep do every item once, and N launches leapfrog
+  through the plan (`luseg reproduce --jobs`).
 - **Manifests.** Each sweep folder gets `sweep-<profile>.json` (`luseg.experiment.plan`). Run ids hash
   the config, not the data, so a runs folder holds one dataset: a manifest naming another dataset
   (name, layout, generator meta or folder) is refused.
-- **Data.** A missing dataset folder that a run to train needs is an error that says how to make it.
+- **Data.** A missing or incomplete dataset folder (a simulation still writing it, or cut short) that a
+  run to train needs is an error that says how to make it; no run trains on part of a dataset.
 - **Bench items** measure with `luseg.benchmark.bench` into `<runs-root>/<sweep>/bench-<profile>.json`.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
@@ -31,8 +35,9 @@ from typing import Any, TextIO
 from luseg.config import EXPERIMENTS
 from luseg.errors import LusegError
 from luseg.experiment.datasets import missing_hint
+from luseg.experiment.locks import claim, dataset_lock, holder, wait_for
 from luseg.experiment.plan import BenchJob, Item, Plan, select_shard
-from luseg.runs import Run, RunBusy, finished_copy, read_json, wait_for_run, write_json
+from luseg.runs import Run, RunBusy, finished_copy, read_json, write_json
 
 # Measures one bench job and writes its rows (a JSON list) to the given file; raises on failure.
 BenchRunner = Callable[[BenchJob, Path], None]
@@ -92,11 +97,20 @@ def _materialise(item: Item, runs_root: Path, folders: Sequence[str]) -> Path | 
 
 
 def check_data(plan: Plan, todo: Sequence[Item]) -> None:
-    """Raise one clear error when a dataset folder that a run to train needs is missing."""
-    for folder, ds, root in plan.missing_data(todo):
+    """Raise one clear error when a dataset folder that a run to train needs is missing or incomplete
+    (a simulation is writing it or was cut short): no run ever trains on part of a dataset."""
+    for folder, ds, root, state in plan.missing_data(todo):
+        where = f"dataset folder {root} ({ds.get('name')}, sweep {folder})"
+        if state == "absent":
+            raise LusegError(f"{where} is missing: {missing_hint(ds, plan.profile, root)}")
+        pid = holder(partial(dataset_lock, root))
+        if pid is not None:
+            raise LusegError(
+                f"{where} is incomplete: PID {pid or 'unknown'} is simulating it; rerun when it has finished"
+            )
         raise LusegError(
-            f"dataset folder {root} ({ds.get('name')}, sweep {folder}) is missing: "
-            f"{missing_hint(ds, plan.profile, root)}"
+            f"{where} is incomplete (a simulation into it was cut short): "
+            f"{missing_hint(ds, plan.profile, root)} (it finishes the folder), or `luseg reproduce`"
         )
 
 
@@ -141,7 +155,8 @@ def run_bench_job(
 
 
 def _run_bench(item: Item, runs_root: Path, bench: BenchRunner, device: str | None) -> None:
-    """Write the item's bench file: measured into a temporary name, renamed when complete."""
+    """Write the item's bench file: measured into a temporary name, renamed when complete. The
+    caller holds the file's lock (`claim`), so no other process measures into the same name."""
     path = runs_root / item.folder / item.run_id
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.partial")
@@ -177,6 +192,105 @@ def _duration(seconds: float) -> str:
     return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
 
 
+def _claim(plan: Plan, item: Item, runs_root: Path) -> contextlib.ExitStack:
+    """The locks an item needs before the sweep says it works on it: its bench file, or its run folder
+    and the home folder of each teacher not finished yet (the trainer would train it first)."""
+    if item.kind == "bench":
+        return claim([], bench=runs_root / item.folder / item.run_id)
+    teachers = [plan.item(d) for d in item.deps]
+    unfinished = [runs_root / t.folder / t.run_id for t in teachers if find_done(t, runs_root) is None]
+    return claim([runs_root / item.folder / item.run_id, *unfinished])
+
+
+@dataclass
+class _Loop:
+    """What `execute` shares between the items of one pass."""
+
+    plan: Plan
+    runs_root: Path
+    run: Callable[[Item], None]  # trains or benches one item
+    say: Callable[[str], None]
+    total: int
+    left: set[str]  # run ids still to train or bench (for the ETA)
+    on_item: Callable[[Path | None], None] | None = None  # told the folder it works on (None: none now)
+    result: Outcome = field(default_factory=Outcome)
+    failed: set[str] = field(default_factory=set)
+    spent: list[float] = field(default_factory=list)
+    start: float = field(default_factory=time.perf_counter)
+
+    def head(self, k: int, item: Item, owned: bool) -> str:
+        seed = "" if item.seed is None else f", seed {item.seed}"
+        return f"[{k}/{self.total}] {item.name} ({item.label}{seed}){'' if owned else ' [dependency of this shard]'}"
+
+    def skip_done(self, item: Item, head: str) -> bool:
+        """Skip `item` when a finished copy exists (linked into its folders)."""
+        if _materialise(item, self.runs_root, [item.folder, *item.links]) is None:
+            return False
+        self.left.discard(item.run_id)
+        self.result.done.append(item.name)
+        self.say(f"{head}: done, skipped")
+        return True
+
+    def attempt(self, k: int, item: Item, owned: bool) -> RunBusy | None:
+        """Skip, train or bench one item; a RunBusy when another process holds it (nothing said yet)."""
+        head = self.head(k, item, owned)
+        if self.skip_done(item, head):
+            return None
+        bad = [d for d in item.deps if d in self.failed]
+        if bad:
+            self.left.discard(item.run_id)
+            self.failed.add(item.run_id)
+            self.result.failed.append((item.name, f"skipped: its teacher {bad[0]} failed"))
+            self.say(f"{head}: skipped (teacher {bad[0]} failed)")
+            return None
+        try:
+            locks = _claim(self.plan, item, self.runs_root)
+        except RunBusy as err:
+            return err
+        with locks:
+            if self.skip_done(item, head):  # finished by another process since the first look
+                return None
+            if self.on_item is not None:
+                self.on_item(self.runs_root / item.folder / item.run_id)
+            try:
+                return self.work(item, head)
+            finally:
+                if self.on_item is not None:
+                    self.on_item(None)
+
+    def work(self, item: Item, head: str) -> RunBusy | None:
+        eta = _duration(sum(self.spent) / len(self.spent) * len(self.left)) if self.spent else "n/a"
+        self.left.discard(item.run_id)
+        state = status(item, self.runs_root)
+        what = "benchmarking" if item.kind == "bench" else {"partial": "resuming"}.get(state, "training")
+        self.say(f"{head}: {what} (elapsed {_duration(time.perf_counter() - self.start)}, ETA {eta})")
+        t0 = time.perf_counter()
+        try:
+            self.run(item)
+        except KeyboardInterrupt:
+            self.say(f"{head}: interrupted")
+            raise
+        except RunBusy as err:  # a folder the claim could not foresee: let the loop come back to it
+            self.left.add(item.run_id)
+            return err
+        except Exception as err:  # one run's failure must not stop the sweep
+            self.failed.add(item.run_id)
+            message = f"{type(err).__name__}: {err}" if not isinstance(err, LusegError) else str(err)
+            self.result.failed.append((item.name, message))
+            traceback.print_exc(file=sys.stderr)
+            self.say(f"{head}: FAILED ({message.splitlines()[0] if message else type(err).__name__})")
+            self.spent.append(time.perf_counter() - t0)
+            return None
+        self.spent.append(time.perf_counter() - t0)
+        if _materialise(item, self.runs_root, [item.folder, *item.links]) is None:
+            self.result.incomplete.append(item.name)
+            self.say(f"{head}: stopped before DONE (rerun to continue)")
+        else:
+            self.result.trained.append(item.name)
+            self.say(f"{head}: done in {_duration(self.spent[-1])}")
+        return None
+
+
 def execute(
     plan: Plan,
     runs_root: str | Path,
@@ -187,93 +301,62 @@ def execute(
     bench: BenchRunner | None = None,
     out: TextIO | None = None,
     skip_bench: bool = False,
+    on_item: Callable[[Path | None], None] | None = None,
 ) -> Outcome:
-    """Run the shard's items in plan order (module docstring). Returns what happened to each."""
-    from luseg.training.trainer import train
-
+    """Run the shard's items in plan order (module docstring). Returns what happened to each.
+    `on_item(folder)` is called when work on an item starts, `on_item(None)` when it ends."""
     out = out or sys.stdout
     runs_root = Path(runs_root)
     bench = bench or partial(run_bench_job, experiments=experiments, out=out)
     selection = [(i, o) for i, o in select_shard(plan, *shard) if not (skip_bench and i.kind == "bench")]
     todo = [item for item, _ in selection if status(item, runs_root) != "done"]
-    left = {item.run_id for item in todo}  # for the ETA: items still to train or bench
     check_data(plan, todo)
     write_manifests(plan, runs_root)
-    result = Outcome()
-    failed: set[str] = set()
-    start = time.perf_counter()
-    spent: list[float] = []
-    total = len(selection)
-
-    def say(text: str) -> None:
-        print(text, file=out, flush=True)
-
+    run = partial(_run_item, plan, runs_root, bench=bench, device=device, experiments=experiments)
+    loop = _Loop(plan, runs_root, run, partial(print, file=out, flush=True), len(selection),
+                 {item.run_id for item in todo}, on_item)  # fmt: skip
     queue = [(k, item, owned) for k, (item, owned) in enumerate(selection, 1)]
-    busy: list[tuple[int, Item, bool, Path]] = []  # held by another process: come back at the end
-    while queue or busy:
-        if not queue:
-            k, item, owned, held = busy.pop(0)
-            say(f"[{k}/{total}] {item.name}: waiting for {held} (in use by another process)")
-            wait_for_run(held)
+    busy: list[tuple[int, Item, bool, RunBusy]] = []  # held by another process: come back at the end
+    later: list[tuple[int, Item, bool]] = []  # bench items put off until no run here is in use elsewhere
+    while queue or busy or later:
+        if not queue and busy:
+            k, item, owned, err = busy.pop(0)
+            loop.say(f"{loop.head(k, item, owned)}: waiting for PID {err.pid or 'unknown'} ({err.label})")
+            wait_for(err)
             queue.append((k, item, owned))
+        elif not queue:
+            queue.append(later.pop(0))
         k, item, owned = queue.pop(0)
-        head = f"[{k}/{total}] {item.name} ({item.label}{'' if item.seed is None else f', seed {item.seed}'})"
-        if not owned:
-            head += " [dependency of this shard]"
-        if _materialise(item, runs_root, [item.folder, *item.links]) is not None:
-            left.discard(item.run_id)
-            result.done.append(item.name)
-            say(f"{head}: done, skipped")
+        if item.kind == "bench" and any(b[1].kind == "train" for b in busy):  # timings need a quiet machine
+            later.append((k, item, owned))
+            loop.say(
+                f"{loop.head(k, item, owned)}: put off until the runs other processes hold are finished (timings need a quiet machine)"
+            )
             continue
-        bad = [d for d in item.deps if d in failed]
-        if bad:
-            left.discard(item.run_id)
-            failed.add(item.run_id)
-            result.failed.append((item.name, f"skipped: its teacher {bad[0]} failed"))
-            say(f"{head}: skipped (teacher {bad[0]} failed)")
-            continue
-        eta = _duration(sum(spent) / len(spent) * len(left)) if spent else "n/a"
-        left.discard(item.run_id)
-        what = (
-            "benchmarking" if item.kind == "bench" else status(item, runs_root).replace("partial", "resuming")
-        )
-        say(
-            f"{head}: {what.replace('new', 'training')} (elapsed {_duration(time.perf_counter() - start)}, ETA {eta})"
-        )
-        t0 = time.perf_counter()
-        try:
-            if item.kind == "bench":
-                _run_bench(item, runs_root, bench, device)
-            else:
-                for dep in item.deps:  # the teacher must sit beside its Stage II run (luseg.training.teacher)
-                    _materialise(plan.item(dep), runs_root, [item.folder])
-                train(
-                    item.config, runs_root / item.folder / item.run_id, device=device, experiments=experiments,
-                    teacher_overrides=item.teacher_overrides,
-                )  # fmt: skip
-        except KeyboardInterrupt:
-            say(f"{head}: interrupted")
-            raise
-        except RunBusy as err:  # another shard (or a second launch of this one) is on it
-            busy.append((k, item, owned, err.path))
-            say(f"{head}: skipped for now: {err}; coming back to it")
-            continue
-        except Exception as err:  # one run's failure must not stop the sweep
-            failed.add(item.run_id)
-            message = f"{type(err).__name__}: {err}" if not isinstance(err, LusegError) else str(err)
-            result.failed.append((item.name, message))
-            traceback.print_exc(file=sys.stderr)
-            say(f"{head}: FAILED ({message.splitlines()[0] if message else type(err).__name__})")
-            spent.append(time.perf_counter() - t0)
-            continue
-        spent.append(time.perf_counter() - t0)
-        if _materialise(item, runs_root, [item.folder, *item.links]) is None:
-            result.incomplete.append(item.name)
-            say(f"{head}: stopped before DONE (rerun to continue)")
-        else:
-            result.trained.append(item.name)
-            say(f"{head}: done in {_duration(spent[-1])}")
-    return result
+        err = loop.attempt(k, item, owned)
+        if err is not None:  # another shard (or a second launch of this one) is on it
+            busy.append((k, item, owned, err))
+            loop.say(
+                f"{loop.head(k, item, owned)}: skipped: in use by PID {err.pid or 'unknown'}; coming back to it"
+            )
+    return loop.result
+
+
+def _run_item(
+    plan: Plan, runs_root: Path, item: Item, *, bench: BenchRunner, device: str | None, experiments: Path
+) -> None:
+    """Train `item` (its teachers linked beside it first) or measure its bench file."""
+    from luseg.training.trainer import train
+
+    if item.kind == "bench":
+        _run_bench(item, runs_root, bench, device)
+        return
+    for dep in item.deps:  # the teacher must sit beside its Stage II run (luseg.training.teacher)
+        _materialise(plan.item(dep), runs_root, [item.folder])
+    train(
+        item.config, runs_root / item.folder / item.run_id, device=device, experiments=experiments,
+        teacher_overrides=item.teacher_overrides,
+    )  # fmt: skip
 
 
 def summary(result: Outcome, out: TextIO) -> int:
@@ -295,7 +378,7 @@ def summary(result: Outcome, out: TextIO) -> int:
 
 def run_plan(plan: Plan, *, runs_root: str | Path, out: TextIO | None = None, **options: Any) -> int:
     """`luseg sweep` without the printing options: the plan's notes, its items, the summary; the exit code.
-    `options` are `execute`'s (shard, device, experiments, bench, skip_bench)."""
+    `options` are `execute`'s (shard, device, experiments, bench, skip_bench, on_item)."""
     out = out or sys.stdout
     for note in plan.notes:
         print(note, file=out)

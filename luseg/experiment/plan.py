@@ -33,7 +33,13 @@ from typing import Any
 from luseg.config import EXPERIMENTS, merge, resolve
 from luseg.config_schema import check_config
 from luseg.errors import LusegError
-from luseg.experiment.datasets import dataset_profile, dataset_record, load_dataset, simulate_args
+from luseg.experiment.datasets import (
+    dataset_profile,
+    dataset_record,
+    dataset_state,
+    load_dataset,
+    simulate_args,
+)
 from luseg.experiment.spec import SweepSpec, check_keys, fail, load_sweep, mapping
 from luseg.runs import run_id
 from luseg.training.teacher import needs_teacher, stage1_config
@@ -99,8 +105,11 @@ class Plan:
     def item(self, rid: str) -> Item:
         return next(i for i in self.items if i.run_id == rid)
 
-    def missing_data(self, todo: Sequence[Item] | None = None) -> list[tuple[str, Mapping[str, Any], str]]:
-        """(sweep folder, dataset description, root) of each missing dataset folder `todo` (all items) needs."""
+    def missing_data(
+        self, todo: Sequence[Item] | None = None
+    ) -> list[tuple[str, Mapping[str, Any], str, str]]:
+        """(sweep folder, dataset description, root, state) of each dataset folder that `todo` (all
+        items) needs and that is not ready: state absent or incomplete (`dataset_state`)."""
         todo = self.items if todo is None else todo
         needed = {item.folder for item in todo if item.kind == "train"}
         for item in todo:
@@ -108,14 +117,16 @@ class Plan:
         out = []
         for folder in sorted(needed & set(self.roots)):
             root, ds = self.roots[folder]["root"], self.roots[folder]["dataset"]
-            if not Path(root).is_dir():
-                out.append((folder, ds, root))
+            state = dataset_state(root)
+            if state != "ready":
+                out.append((folder, ds, root, state))
         return out
 
     def missing_simulated(self) -> list[tuple[Mapping[str, Any], str]]:
-        """(dataset description, root) of each missing simulated dataset folder the plan needs, once."""
+        """(dataset description, root) of each simulated dataset folder the plan needs that is not
+        ready (absent, or a simulation cut short), once."""
         out: dict[str, tuple[Mapping[str, Any], str]] = {}
-        for _folder, ds, root in self.missing_data():
+        for _folder, ds, root, _state in self.missing_data():
             if simulate_args(ds, self.profile) is not None:
                 out.setdefault(str(root), (ds, root))
         return list(out.values())

@@ -3,7 +3,9 @@
 The schema is written at the top of `experiments/sweeps/main.yaml`. A file does exactly one of three
 things: `runs:` (rows to train: model × recipe × seed), `runs_from:` (another sweep's runs, read by a
 table such as per-scene) or `bench:` (`luseg bench` settings per profile, for the runtime table).
-Every fault is one LusegError naming the file and the key, raised before anything is planned.
+Every fault is one LusegError naming the file and the key, raised before anything is planned. Model,
+recipe, dataset and bench model entries are names (`luseg.runs.check_name`), never paths: a name picks a
+file inside the config folder and becomes part of a run folder's name, so a path would reach outside both.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from typing import Any
 
 from luseg.config import load_yaml
 from luseg.errors import LusegError
+from luseg.runs import check_name
 
 TABLES = ("main", "per_scene", "npo", "ablation", "runtime")
 SWEEP_KEYS = {
@@ -85,6 +88,27 @@ def check_keys(data: dict[str, Any], known: set[str], path: Path, where: str = "
         raise fail(path, f"{where}unknown key(s) {', '.join(unknown)} (known: {', '.join(sorted(known))})")
 
 
+def _name(value: Any, path: Path, what: str) -> str:
+    """`value` as a config name, or the error naming `what` in `path` (a path there is refused)."""
+    try:
+        return check_name(value, what)
+    except LusegError as err:
+        raise fail(path, str(err)) from None
+
+
+def _check_names(data: dict[str, Any], path: Path) -> None:
+    """The file's dataset, recipe and bench model entries are names (a row's are checked in `_row`)."""
+    dataset = data.get("dataset")
+    for key, value in dataset.items() if isinstance(dataset, dict) else [("", dataset)]:
+        if value is not None:
+            _name(value, path, f"dataset{'.' + key if key else ''}")
+    for key in ("recipes", "models"):  # (their other faults are told further on)
+        values = data.get(key)
+        for i, value in enumerate(values if isinstance(values, list) else []):
+            if value is not None:
+                _name(value, path, f"{key}[{i}]")
+
+
 def _check_seeds(seeds: dict[str, Any], path: Path, what: str) -> None:
     for profile, values in seeds.items():
         if not isinstance(values, list) or not values or not all(isinstance(s, int) for s in values):
@@ -97,10 +121,12 @@ def _row(raw: Any, i: int, path: Path) -> Row:
     check_keys(raw, ROW_KEYS, path, f"runs[{i}]: ")
     seeds = mapping(raw.get("seeds"), path, f"runs[{i}].seeds")
     _check_seeds(seeds, path, f"runs[{i}].seeds")
+    model = _name(raw["model"], path, f"runs[{i}].model")
+    recipe = raw.get("recipe")
     return Row(
-        label=str(raw.get("label") or raw["model"]),
-        model=str(raw["model"]),
-        recipe=raw.get("recipe"),
+        label=str(raw.get("label") or model),
+        model=model,
+        recipe=None if recipe is None else _name(recipe, path, f"runs[{i}].recipe"),
         set=mapping(raw.get("set"), path, f"runs[{i}].set"),
         seeds=seeds,
     )
@@ -126,6 +152,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     recipes = data.get("recipes") or [None]
     if not isinstance(recipes, list) or not all(isinstance(r, str | None) for r in recipes):
         raise fail(path, "recipes: expected a list of recipe names")
+    _check_names(data, path)
     rows = [_row(raw, i, path) for i, raw in enumerate(data.get("runs") or [])]
     labels = [r.label for r in rows]
     if len(set(labels)) != len(labels):
