@@ -1,5 +1,5 @@
-# One GPU (sized for an H100, not yet measured on one): the main + ablation sweeps on LunarSeg-sim at
-# 240x320 in about ten minutes. The models' cpu-sized backbones (ResNet-18 / MiT-B0 / ViT-Ti, random init)
+# One GPU (sized for an H100, not yet run on one): the main + ablation sweeps on LunarSeg-sim at
+# 240x320. The models' cpu-sized backbones (ResNet-18 / MiT-B0 / ViT-Ti, random init)
 # and the cpu recipes (AdamW, warm-up + exponential decay, Lovász + CE, each run until its validation
 # mIoU plateaus) on 2x more frames at 6x the pixels, under bf16 autocast with channels_last.
 recipe: cpu
