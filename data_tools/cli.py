@@ -6,7 +6,7 @@ from luseg.plugins import import_optional
 
 # Each module exposes register(commands: luseg.cli.Commands).
 MODULES = (
-    "data_tools.sim.simulate",  # luseg simulate
+    "data_tools.simulate_cli",  # luseg simulate
     "data_tools.npo_import",  # luseg data import-npo-samples
     "data_tools.stats",  # luseg data stats
     "data_tools.preview",  # luseg data preview

@@ -10,6 +10,7 @@ safe point, prints one line saying what stopped and how to go on, and exits with
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 from collections.abc import Callable, Sequence
 
@@ -116,6 +117,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt as err:
         print(interrupted(args, err), file=sys.stderr)
         return 130
+    except OSError as err:
+        # A full disk met outside luseg's own writers (a library writing its file itself) is still one line.
+        if err.errno not in (errno.ENOSPC, errno.EDQUOT):
+            raise
+        print(f"error: no space left on device while writing {err.filename or 'a file'}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

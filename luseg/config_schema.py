@@ -109,6 +109,7 @@ def _as_number(value: Any) -> float | None:
     return number if math.isfinite(number) else None
 
 
+SEED_MAX = 2**32 - 1
 INT1 = Rule("int", lo=1)
 INT1_NULL = Rule("int", lo=1, null=True)
 INT0_NULL = Rule("int", lo=0, null=True)
@@ -126,7 +127,10 @@ RULES: dict[str, Rule] = {
     "teacher_model": Rule(
         "str", null=True
     ),  # Stage I model config of a student (default: its registry teacher)
-    "imported": Rule("mapping"),  # provenance of a published checkpoint (luseg import-weights)
+    "imported": Rule("mapping"),
+    "teacher_run": Rule(
+        "str"
+    ),  # the run id of an explicit `--teacher RUN` (luseg.training.teacher)  # provenance of a published checkpoint (luseg import-weights)
     "train": Rule("mapping"),
     "eval": Rule("mapping", null=True),
     "data": Rule("mapping"),
@@ -134,7 +138,9 @@ RULES: dict[str, Rule] = {
     "train.optimizer": Rule("mapping", null=True),
     "train.schedule": Rule("mapping", null=True),
     "data.augment": Rule("mapping", null=True),
-    "seed": Rule("int", lo=0),
+    # numpy's legacy seeding takes [0, 2**32) and torch's 64-bit seed needs headroom for the per-rank
+    # and per-epoch offsets added to it, so a seed outside this range is refused before training starts.
+    "seed": Rule("int", lo=0, hi=SEED_MAX),
     "threads": INT1_NULL,
     "train.epochs": INT1,
     "train.batch_size": INT1,
@@ -190,7 +196,7 @@ RULES: dict[str, Rule] = {
     "model.temperature": POSITIVE,
     "model.pretrained": Rule("str", null=True),
     "model.teacher_checkpoint": Rule("str", null=True),
-    # the loss / decoder switches of the cpu recipes (issue 11)
+    # the loss / decoder switches of the cpu recipes
     "model.lovasz_weight": Rule("number", lo=0),
     "model.ce_weight": Rule("number", lo=0),
     "model.head_bias": BOOL,
@@ -228,6 +234,28 @@ def check_config(cfg: Any, rules: Mapping[str, Rule] = RULES) -> None:
         value = _lookup(cfg, key)
         if value is not _MISSING:
             check_value(key, value, rule)
+
+
+# What every config that training writes into a run folder holds (`luseg.config.resolve` sets the
+# names, every recipe the seed and epochs). config.yaml is written with sorted keys, so a file cut
+# short loses its last sections first: `train` and the names above it are what give a cut away.
+RUN_KEYS = ("model.name", "model_config", "profile", "recipe", "seed", "train.epochs")
+
+
+def check_run_config(cfg: Mapping[str, Any]) -> None:
+    """A run folder's stored config: every `RUN_KEYS` entry present, no unknown key outside `model.`,
+    every value valid.
+    One LusegError line for the first fault (the caller adds the file name)."""
+    absent = [key for key in RUN_KEYS if _lookup(cfg, key) is _MISSING]
+    if absent:
+        raise LusegError(
+            f"not a complete run config (no {', '.join(map(repr, absent))}): the file is cut short or "
+            "was not written by luseg train"
+        )
+    # Model keys are left to the model's builder: a run stays readable by the report and the viewer
+    # after a builder drops an argument, and `build_model` names any key it cannot take.
+    check_keys({**cfg, "model": {"name": cfg["model"]["name"]}})
+    check_config(cfg)
 
 
 def _leaf_keys(cfg: Mapping[str, Any], prefix: str = "") -> list[str]:

@@ -37,8 +37,9 @@ from typing import Any
 import torch
 import yaml
 
-from luseg.atomic import atomic_write, remove_stale_temporaries
+from luseg.atomic import atomic_write, read_text, remove_stale_temporaries
 from luseg.config import config_hash, dump_yaml
+from luseg.config_schema import check_run_config
 from luseg.errors import LusegError
 from luseg.hardware import machine
 from luseg.nn.weights import load_error
@@ -108,9 +109,7 @@ def write_json(path: str | Path, obj: Any) -> None:
 def read_json(path: str | Path) -> Any:
     path = Path(path)
     try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        raise LusegError(f"{path}: not found") from None
+        return json.loads(read_text(path))
     except json.JSONDecodeError as err:
         raise LusegError(f"{path}: invalid JSON ({err})") from None
 
@@ -212,11 +211,15 @@ class Run:
         if not self.config.is_file():
             raise LusegError(f"{self.path}: not a run folder (no config.yaml)")
         try:
-            cfg = yaml.safe_load(self.config.read_text())
+            cfg = yaml.safe_load(read_text(self.config))
         except yaml.YAMLError as err:
             raise LusegError(f"{self.config}: invalid YAML ({str(err).splitlines()[0]})") from None
         if not isinstance(cfg, dict):
             raise LusegError(f"{self.config}: expected a mapping")
+        try:  # a cut or foreign file must not pass as a run with defaults (profile, seed = null)
+            check_run_config(cfg)
+        except LusegError as err:
+            raise LusegError(f"{self.config}: {err}") from None
         return cfg
 
     def lock(self, wait: bool = False) -> contextlib.AbstractContextManager[None]:
@@ -241,12 +244,21 @@ class Run:
     def read_metrics(self) -> list[dict[str, Any]]:
         if not self.metrics.is_file():
             return []
-        return [json.loads(line) for line in self.metrics.read_text().splitlines() if line.strip()]
+        lines = enumerate(read_text(self.metrics).splitlines(), 1)
+        return [_record(self.metrics, n, line) for n, line in lines if line.strip()]
 
     def write_metrics(self, records: list[Mapping[str, Any]]) -> None:
         """Rewrite metrics.jsonl atomically (the file is small: one line per epoch)."""
         text = "".join(json.dumps(_json_safe(r), sort_keys=True, allow_nan=False) + "\n" for r in records)
         atomic_write(self.metrics, text)
+
+
+def _record(path: Path, number: int, line: str) -> dict[str, Any]:
+    """One metrics.jsonl line; a torn or edited one is a LusegError naming the file and the line."""
+    try:
+        return json.loads(line)
+    except json.JSONDecodeError as err:
+        raise LusegError(f"{path}: line {number} is not valid JSON ({err.msg})") from None
 
 
 def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:

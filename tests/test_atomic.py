@@ -9,6 +9,7 @@ import torch
 
 import luseg.atomic
 from luseg.atomic import atomic_torch_save, atomic_write, write_with
+from luseg.errors import LusegError
 from luseg.runs import load_checkpoint
 
 
@@ -25,7 +26,7 @@ def test_atomic_write_replaces_and_a_crash_keeps_the_old_file(tmp_path, monkeypa
     atomic_write(path, b"new\n")
     assert path.read_bytes() == b"new\n"
     _crash_on_replace(monkeypatch)
-    with pytest.raises(OSError, match="simulated crash"):
+    with pytest.raises(LusegError, match=f"cannot write {path}: simulated crash"):  # one line, not OSError
         atomic_write(path, "torn" * 10_000)
     assert path.read_text() == "new\n"
     assert sorted(p.name for p in path.parent.iterdir()) == ["metrics.jsonl"]  # no temporary left over
@@ -36,7 +37,7 @@ def test_atomic_torch_save_crash_and_weights_only(tmp_path, monkeypatch):
     first = {"model": {"w": torch.arange(4.0)}, "epoch": 1, "rng": [{"torch": torch.get_rng_state()}]}
     atomic_torch_save(first, path)
     _crash_on_replace(monkeypatch)
-    with pytest.raises(OSError):
+    with pytest.raises(LusegError, match="simulated crash"):
         atomic_torch_save({"model": {"w": torch.zeros(10_000)}, "epoch": 2}, path)
     back = load_checkpoint(path)
     assert back["epoch"] == 1 and torch.equal(back["model"]["w"], torch.arange(4.0))

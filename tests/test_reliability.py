@@ -223,7 +223,7 @@ BAD_SETS = [
     ("train.epochs=abc", "train.epochs: expected an integer >= 1"),
     ("train.batch_size=abc", "train.batch_size: expected an integer >= 1"),
     ("train.optimizer.lr=abc", "train.optimizer.lr: expected a number > 0"),
-    ("seed=abc", "seed: expected an integer >= 0"),
+    ("seed=abc", "seed: expected an integer in [0, 4294967295]"),
     ("threads=abc", "threads: expected an integer >= 1 or null"),
     ("train=5", "train: expected a mapping, got 5"),
     ("model.num_classes=abc", "model.num_classes: expected an integer >= 1"),  # a key gated_tiny takes

@@ -50,7 +50,8 @@ def test_run_id_ignores_paths_and_workers_only():
 
 def test_check_config_refuses_a_different_config(tmp_path):
     run = Run(tmp_path / "run")
-    cfg = {"model": {"name": "m"}, "data": {"root": "/a"}, "train": {"epochs": 3}}
+    names = {"model_config": "m", "profile": "p", "recipe": "r", "seed": 0}  # what every run config holds
+    cfg = {"model": {"name": "m"}, "data": {"root": "/a"}, "train": {"epochs": 3}, **names}
     run.write_config(cfg)
     run.check_config({**cfg, "data": {"root": "/b"}})  # where the data lives does not matter
     with pytest.raises(LusegError, match=r"different config \(train.epochs\)"):

@@ -1,4 +1,4 @@
-"""`luseg view` and the viewer layer luseg.viz (issue 6 item 5, tooling spec §1.6).
+"""`luseg view` and the viewer layer luseg.viz.
 
 Headless: recordings are written to tmp, read back with `rerun.chunk.RrdReader` and checked with
 `rerun rrd verify`; the viewer is never spawned. The end-to-end test trains two tiny registered
@@ -24,19 +24,31 @@ from rerun.chunk import RrdReader
 import luseg.cli
 from luseg import CLASS_COLORS
 from luseg.config import resolve
+from luseg.data.depth import normalise
 from luseg.data.toy import write_toy_dataset
 from luseg.errors import LusegError
 from luseg.metrics import ConfusionMatrix
 from luseg.models.registry import register_model
+from luseg.report.collect import Collection
 from luseg.runs import Run
 from luseg.training.trainer import train
 from luseg.viz.error_map import ERROR_CLASSES, error_map, frame_miou
 from luseg.viz.frames import Frame
 from luseg.viz.rerun_log import curve_points, write_recording
-from luseg.viz.selection import find_runs, label_configs, models_from_labels, select_runs
-from luseg.viz.sheet import sheet_shape, write_sheet
+from luseg.viz.selection import find_runs, label_configs, models_from_labels, models_from_runs, select_runs
+from luseg.viz.sheet import (
+    SHEET_GAP,
+    colorize_depth,
+    legend_groups,
+    legend_layout,
+    render_sheet,
+    sheet_shape,
+    sheet_titles,
+    write_sheet,
+)
 
 RERUN_CLI = Path(sys.executable).parent / "rerun"
+FIXTURE_RUNS = Path(__file__).parent / "fixtures" / "runs"
 
 
 @pytest.fixture(autouse=True)
@@ -63,8 +75,9 @@ def synthetic(n: int = 3, h: int = 24, w: int = 32, labels=("luseg", "luseg-λ0"
             gt[(yy - 14) ** 2 + (xx - 22) ** 2 < 25] = 2
         gt[0, :2] = 255
         rgb = np.stack([xx * 7, yy * 9, np.full_like(xx, 60 + 20 * i)], -1).astype(np.uint8)
-        depth = (20.0 - 15.0 * yy / h).astype(np.float32)
-        frames.append(Frame(rgb, depth, gt, True, f"{i:05d}", "HF"))
+        metres = (20.0 - 15.0 * yy / h).astype(np.float32)
+        depth = inverse_depth(metres)
+        frames.append(Frame(rgb, depth, gt, metres, f"{i:05d}", "HF", "inverse: 1 m / z"))
     models = models_from_labels(list(labels))
     preds = {
         models[0].key: [np.where(f.gt == 255, 0, f.gt).astype(np.uint8) for f in frames],
@@ -83,6 +96,24 @@ def synthetic(n: int = 3, h: int = 24, w: int = 32, labels=("luseg", "luseg-λ0"
         for m in models
     }
     return frames, models, preds, curves
+
+
+def inverse_depth(metres: np.ndarray) -> np.ndarray:
+    """The `inverse` network input (near_m 1 m) of depth in metres, as the datasets compute it."""
+    codes = np.rint(metres * 1000).astype(np.uint16)
+    return normalise(codes, "inverse", scale_m=0.001, max_range_m=65.535)
+
+
+def ground_with_rock(h: int = 48, w: int = 64):
+    """Depth in metres of a flat ground seen by a level camera (z = 60 m at the horizon row 8, 2 m at
+    the bottom: 1/z linear in the row), sky 0 above, and a rock 0.5 m proud of the ground at ~5 m."""
+    rows = np.arange(h, dtype=np.float32)[:, None]
+    inv = 1 / 60 + (0.5 - 1 / 60) * (rows - 8) / (h - 1 - 8)
+    metres = np.where(rows >= 8, 1 / np.maximum(inv, 1e-6), 0).repeat(w, 1).astype(np.float32)
+    r = int(np.argmin(np.abs(metres[:, 0] - 5.0)))
+    rock = (slice(r - 2, r + 3), slice(28, 36))
+    metres[rock] -= 0.5
+    return metres, rock
 
 
 def chunks_of(path: Path):
@@ -111,7 +142,7 @@ def test_error_map_classes():
     assert error_map(pred, gt).tolist() == [[0, 2, 0, 1, 3, 0, 4]]
     ids = [i for i, _, _ in ERROR_CLASSES]
     names = [n for _, n, _ in ERROR_CLASSES]
-    assert ids == [0, 1, 2, 3, 4] and names[1:3] == ["false_negative", "false_positive"]
+    assert ids == [0, 1, 2, 3, 4] and names[1:3] == ["missed obstacle (FN)", "false alarm (FP)"]
     assert len({c for _, _, c in ERROR_CLASSES}) == len(ERROR_CLASSES)  # distinct colours
     with pytest.raises(ValueError):
         error_map(pred[:, :3], gt)
@@ -154,12 +185,13 @@ def test_recording_layout_reads_back_and_verifies(tmp_path):
     chunks = chunks_of(path)
     keys = [m.key for m in models]
     assert keys == ["luseg", "luseg-λ0"]
-    expected = {"/", "/rgb", "/depth", "/gt", "/error", "/info"}
+    expected = {"/", "/rgb", "/depth", "/depth/metres", "/gt", "/error", "/info"}
     for k in keys:
         expected |= {f"/pred/{k}", f"/error/{k}", f"/metrics/miou/{k}"}
         expected |= {f"/train/{k}/{t}" for t in ("total", "lovasz", "lr", "val_mIoU")}
     assert expected == {c.entity_path for c in chunks if not c.entity_path.startswith("/__")}  # __properties
-    for entity in ("/rgb", "/depth", "/gt", *(f"/pred/{k}" for k in keys), *(f"/error/{k}" for k in keys)):
+    inputs = ("/rgb", "/depth", "/depth/metres", "/gt")
+    for entity in (*inputs, *(f"/pred/{k}" for k in keys), *(f"/error/{k}" for k in keys)):
         assert timeline_values(chunks, entity, "frame") == [0, 1, 2], entity
     # Frame 2 has no obstacles: no mIoU point there; frame 0 of the perfect model scores 1.
     miou = [c for c in chunks if c.entity_path == "/metrics/miou/luseg" and not c.is_static]
@@ -177,13 +209,27 @@ def test_recording_layout_reads_back_and_verifies(tmp_path):
     assert all(c.is_static for c in roots.values())
     context = str(roots["/"].to_record_batch().column("AnnotationContext:context").to_pylist())
     assert "negative" in context and "positive" in context
-    assert "false_negative" in str(
-        roots["/error"].to_record_batch().column("AnnotationContext:context").to_pylist()
-    )
-    # Images: JPEG RGB, uint8 segmentation.
-    rgb = next(c for c in chunks if c.entity_path == "/rgb")
-    assert "EncodedImage:blob" in rgb.to_record_batch().schema.names
+    assert error_context(roots["/error"]) == {i: (n, c) for i, n, c in ERROR_CLASSES}
+    # Images: JPEG RGB and the depth picture, metres as a DepthImage, uint8 segmentation.
+    for entity in ("/rgb", "/depth"):
+        image = next(c for c in chunks if c.entity_path == entity)
+        assert "EncodedImage:blob" in image.to_record_batch().schema.names
+    metres = next(c for c in chunks if c.entity_path == "/depth/metres").to_record_batch()
+    assert metres.column("DepthImage:meter").to_pylist()[0] == [1.0]
+    info = next(c for c in chunks if c.entity_path == "/info").to_record_batch()
+    assert "inverse: 1 m / z" in str(info.column("TextDocument:text").to_pylist())
     verify(path)
+
+
+def error_context(chunk) -> dict[int, tuple[str, tuple[int, int, int]]]:
+    """{class id: (label, RGB)} of the AnnotationContext logged in `chunk`."""
+    (context,) = chunk.to_record_batch().column("AnnotationContext:context").to_pylist()[0]
+    out = {}
+    for entry in context if isinstance(context, list) else [context]:
+        info = entry["class_description"]["info"]
+        rgba = info["color"]
+        out[info["id"]] = (info["label"], ((rgba >> 24) & 255, (rgba >> 16) & 255, (rgba >> 8) & 255))
+    return out
 
 
 def test_embedded_blueprint_has_inputs_and_one_overlay_per_model(tmp_path):
@@ -224,15 +270,72 @@ def test_overlay_sheet_size_and_colours(tmp_path):
     frames, models, preds, _ = synthetic(n=3, h=24, w=32)
     path = write_sheet(tmp_path / "sheet.png", frames, models, preds, rows=3, tile_width=64)
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)[:, :, ::-1]
-    # 24 px header + 3 rows of 48 px + 2 gaps of 2 px; 5 columns (RGB, depth, GT, 2 models) of 64 + 4 gaps.
-    assert image.shape == (24 + 3 * 48 + 2 * 2, 5 * 64 + 4 * 2, 3)
+    # 7 columns (RGB, depth, GT, 2 predictions, 2 error maps) of 64 px + 6 gaps; 24 px header, 3 rows
+    # of 48 px + 2 gaps, a gap and the legend strip.
+    width = 7 * 64 + 6 * SHEET_GAP
+    assert image.shape == (24 + 3 * 48 + 2 * 2 + SHEET_GAP + legend_layout(width)[0], width, 3)
     assert sheet_shape(3, 2, (24, 32), 64) == image.shape[:2]
     # GT tile of the first row, at the centre of the negative-obstacle disc (8, 8) -> scaled by 2.
     gt_x = 2 * (64 + 2)
     assert tuple(image[24 + 16, gt_x + 16]) == CLASS_COLORS[1]
     assert tuple(image[24 + 28, gt_x + 44]) == CLASS_COLORS[2]
+    # Error tile of the shifted model (last column): its disc moved 3 px right, so the disc's left
+    # edge is missed (red) and the area right of it a false alarm (yellow).
+    err_x, colors = 6 * (64 + 2), {n: c for _, n, c in ERROR_CLASSES}
+    assert tuple(image[24 + 16, err_x + 2 * 5]) == colors["missed obstacle (FN)"]
+    assert tuple(image[24 + 16, err_x + 2 * 12]) == colors["false alarm (FP)"]
     with pytest.raises(LusegError):
         write_sheet(tmp_path / "sheet.jpg", frames, models, preds)
+
+
+def test_depth_tile_shows_a_near_rock_against_the_flat_ground():
+    """The depth tile is the network's inverse-depth input: a rock 0.5 m proud of the ground at 5 m
+    must differ clearly in colour from the ground beside it (metres on a 2-60 m range did not)."""
+    metres, (rows, cols) = ground_with_rock()
+    tile = colorize_depth(inverse_depth(metres)).astype(np.float32)
+    rock = tile[rows, cols].reshape(-1, 3).mean(0)
+    beside = np.concatenate([tile[rows, 18:24], tile[rows, 40:46]], 1).reshape(-1, 3).mean(0)
+    assert np.linalg.norm(rock - beside) > 60
+    # Flat ground away from the rock and the horizon is one smooth ramp: neighbouring pixels in a row
+    # are alike, so the contrast at the rock is structure, not noise.
+    row = tile[40, 4:60]
+    assert np.abs(np.diff(row, axis=0)).max() < 2
+    assert (tile[:8] == 0).all() and (tile[8:] > 0).any(axis=-1).all()  # sky black, ground coloured
+
+
+def test_sheet_titles_name_the_depth_encoding_and_the_error_maps():
+    frames, models, _, _ = synthetic(n=1)
+    assert sheet_titles(models, frames) == [
+        "RGB", "depth (inverse: 1 m / z)", "ground truth", "luseg", "luseg-λ0", "luseg errors",
+        "luseg-λ0 errors",
+    ]  # fmt: skip
+
+
+def test_legend_strip_shows_every_class_and_error_colour():
+    frames, models, preds, _ = synthetic(n=2, h=24, w=32)
+    image = render_sheet(frames, models, preds, rows=2, tile_width=64)
+    height, items = legend_layout(image.shape[1])
+    strip = image[-height:]
+    swatches = [(x, y, text, color) for x, y, text, color in items if color is not None]
+    expected = [entry for _, entries in legend_groups() for entry in entries]
+    assert [(t, c) for _, _, t, c in swatches] == expected
+    assert {t for t, _ in expected} >= {n for _, n, _ in ERROR_CLASSES} | {"ignore", "background"}
+    for x, y, text, color in swatches:  # every swatch is drawn in its colour, inside the strip
+        assert (strip[y + 2 : y + 10, x + 2 : x + 10] == color).all(), text
+    assert y + 12 <= height and all(x + 12 <= image.shape[1] for x, _, _, _ in swatches)
+
+
+def test_sheet_columns_use_the_report_table_labels():
+    """The sheet titles its model columns as `luseg report` names the rows (the sweep manifest)."""
+    models = models_from_runs(select_runs(find_runs(FIXTURE_RUNS / "main")))
+    rows = {
+        Path(r.path).name: row.label for row in Collection(FIXTURE_RUNS).rows("main")[0] for r in row.runs
+    }
+    titled = {m.title for m in models}
+    assert set(rows.values()) <= titled and len(titled) == len(models)
+    frames, _, _, _ = synthetic(n=1)
+    assert sheet_titles(models, frames)[3 : 3 + len(models)] == [m.title for m in models]
+    assert "LuSeg" in titled and "luseg" not in titled
 
 
 # --- labels and run discovery -----------------------------------------------------------------------
@@ -260,7 +363,7 @@ def test_labels_name_the_distinguishing_overrides():
 
 def fake_run(folder: Path, cfg: dict, done: bool = True) -> Run:
     run = Run(folder)
-    run.write_config(cfg)
+    run.write_config({"train": {"epochs": 1}, **cfg})  # a run config always records its epochs
     if done:
         run.mark_done()
     return run
@@ -360,10 +463,15 @@ def test_view_cli_end_to_end(sweep, tmp_path, capsys):
     seg = next(c for c in chunks if c.entity_path == f"/pred/{keys[1]}" and not c.is_static)
     (fmt,) = seg.to_record_batch().column("SegmentationImage:format").to_pylist()[0]
     assert (fmt["width"], fmt["height"]) == (32, 32)
+    # /depth: the picture of the network input; /depth/metres: the metric depth on the viewer's range.
     depth = next(c for c in chunks if c.entity_path == "/depth" and not c.is_static)
-    names = depth.to_record_batch().schema.names
-    assert "DepthImage:meter" in names and "DepthImage:depth_range" not in names  # metres, viewer's range
-    assert depth.to_record_batch().column("DepthImage:meter").to_pylist()[0] == [1.0]
+    assert "EncodedImage:blob" in depth.to_record_batch().schema.names
+    metres = next(c for c in chunks if c.entity_path == "/depth/metres" and not c.is_static)
+    names = metres.to_record_batch().schema.names
+    assert "DepthImage:meter" in names and "DepthImage:depth_range" not in names
+    assert metres.to_record_batch().column("DepthImage:meter").to_pylist()[0] == [1.0]
+    info = next(c for c in chunks if c.entity_path == "/info").to_record_batch()
+    assert "max: z / image max" in str(info.column("TextDocument:text").to_pylist())  # the runs' mode
     verify(out)
     image = cv2.imread(str(sheet))
     assert image.shape[:2] == sheet_shape(2, 2, (32, 32), 256)
@@ -383,7 +491,7 @@ def test_view_refuses_runs_on_other_data(sweep, tmp_path, capsys):
     assert not (tmp_path / "y.rrd").exists()
 
 
-def test_view_shows_normalised_depth_when_the_scale_is_unknown(sweep, tmp_path):
+def test_view_shows_the_input_depth_and_no_metres_when_the_scale_is_unknown(sweep, tmp_path):
     folder, data = sweep
     copy = shutil.copytree(data, tmp_path / "toy8")
     for png in (copy / "depth").glob("*.png"):  # 8-bit depth: LunarSeg knows no metric scale for it
@@ -392,9 +500,6 @@ def test_view_shows_normalised_depth_when_the_scale_is_unknown(sweep, tmp_path):
     out = tmp_path / "z.rrd"
     argv = ["view", str(folder / "a"), "--data", str(copy), "--out", str(out), "--frames", "1"]
     assert luseg.cli.main(argv) == 0
-    depth = next(c for c in chunks_of(out) if c.entity_path == "/depth" and not c.is_static)
-    batch = depth.to_record_batch()
-    assert "DepthImage:depth_range" in batch.schema.names  # the fixed [0, 1] range of normalised depth
-    values = batch.column("DepthImage:depth_range").to_pylist()[0]
-    assert np.allclose(np.ravel(values), [0.0, 1.0])
+    entities = {c.entity_path for c in chunks_of(out)}
+    assert "/depth" in entities and "/depth/metres" not in entities  # no metres to show
     verify(out)

@@ -1,2 +1,4 @@
-"""The procedural lunar RGB-D simulator behind `luseg simulate` (specs/simulator.md), bottom-up: terrain ->
-craters, rocks -> landscape -> camera, trajectory -> render, shadows, photometry -> labels -> pipeline -> writer."""
+"""The procedural lunar RGB-D simulator behind `luseg simulate`, bottom-up: yamlfile -> scenes (the presets) ->
+terrain -> craters, rocks -> landscape -> camera, trajectory -> render, shadows, photometry -> labels -> pipeline
+-> writer, plan, pool -> simulate; bench_sim measures it. Below `luseg.config`: it imports only the foundation
+and `luseg.data` (docs/architecture.md)."""

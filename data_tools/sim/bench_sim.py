@@ -1,6 +1,5 @@
-"""Simulator benchmark (issue 3 "numbers this must reach", issue 14 item 4): frames/s in steady state with PNG
-writing, the per-terrain set-up apart, peak memory of the whole process tree, CPU per frame and per stage, and
-the time a 5143-frame run would take.
+"""Simulator benchmark: frames/s in steady state with PNG writing, the per-terrain set-up apart, peak memory of
+the whole process tree, CPU per frame and per stage, and the time a 5143-frame run would take.
 
     python -m data_tools.sim.bench_sim --frames 200 --workers 2 [--size 480x640] [--out DIR] [--json FILE]
 
@@ -11,6 +10,9 @@ those seconds; the per-terrain set-up (relief, craters, rocks, shadows, trajecto
 else runs on the machine: CPU seconds per frame are the more stable number, and `fps_steady_if_cpu_bound`
 (workers / CPU seconds per steady frame) is what a quiet machine reaches. The record names the CPU (model,
 relevant flags, microarchitecture: `luseg.hardware.machine`).
+
+Unlike the rest of this package, this script may import the experiment layer: it runs the simulator into a
+folder the way the command does, under the dataset folder's lock (tests/test_architecture.py places it).
 """
 
 from __future__ import annotations
@@ -31,8 +33,9 @@ import psutil
 
 from data_tools.sim.simulate import simulate
 
-# luseg.data.size and luseg.hardware load torch: imported where they are used, because every spawned pool worker
-# re-imports this module when it is the main one, and would carry torch (seconds, ~0.25 GB) for nothing.
+# luseg.data.size, luseg.experiment.locks and luseg.hardware load torch: imported where they are used, because
+# every spawned pool worker re-imports this module when it is the main one, and would carry torch (seconds,
+# ~0.25 GB) for nothing.
 SETUP = "terrain"  # the pipeline's per-terrain set-up stage; every other stage is per frame
 DEFAULT_SIZE = (480, 640)
 
@@ -75,6 +78,7 @@ def _cpu_seconds(before: tuple) -> float:
 def bench(frames: int, workers: int, size: tuple[int, int] | None, out: Path | None, seed: int = 0) -> dict:
     """Simulate `frames` frames of (height, width) `size` with `workers` processes and measure (module doc)."""
     from luseg.data.size import size_text
+    from luseg.experiment.locks import dataset_lock
     from luseg.hardware import machine
 
     tmp = None
@@ -88,7 +92,8 @@ def bench(frames: int, workers: int, size: tuple[int, int] | None, out: Path | N
     t0 = time.perf_counter()
     try:
         summary = simulate(out, frames=frames, size=size, seed=seed, workers=workers, overwrite=True,
-                           progress=False, on_tick=lambda n: stamps.extend([time.perf_counter()] * n))  # fmt: skip
+                           progress=False, on_tick=lambda n: stamps.extend([time.perf_counter()] * n),
+                           lock=dataset_lock)  # fmt: skip
     finally:
         peak, peak_children = mem.stop()
     wall = time.perf_counter() - t0

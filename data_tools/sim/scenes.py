@@ -1,5 +1,5 @@
-"""Scene-family presets HF/HR/LF/LR (specs/simulator.md §2.7): load `scenes.yaml`, merge a user's copy over it,
-resolve one family's parameters and draw per-terrain values from `[low, high]` ranges.
+"""Scene-family presets HF/HR/LF/LR (high or low sun, flat or rough surface): load `scenes.yaml`, merge a
+user's copy over it, resolve one family's parameters and draw per-terrain values from `[low, high]` ranges.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from luseg.config import load_yaml, merge
+from data_tools.sim.yamlfile import load_yaml, merge
 from luseg.errors import LusegError
 
 PRESETS = Path(__file__).with_name("scenes.yaml")

@@ -1,31 +1,33 @@
-"""`luseg simulate`: generate a LunarSeg-sim dataset with the procedural lunar RGB-D simulator (issue 3).
+"""Generating a LunarSeg-sim dataset with the procedural lunar RGB-D simulator (`simulate`; the `luseg
+simulate` command around it is data_tools.simulate_cli).
 
 Terrains (one rover trajectory each) are rendered by a process pool; every random number is derived from
 (seed, terrain index[, frame index]), so the same arguments give byte-identical image/depth/label files
 whatever `--workers` is. Frames are written atomically as they come; split files, per-scene split files and
 `scenes.csv` follow, and `simulate.json` comes last: a folder without it is a run still going or one cut short
 (no sweep trains on it), and the same command resumes it, keeping the terrains whose frames are all written
-(data_tools.sim.writer). While it writes, the run holds the dataset folder's lock
-(`luseg.experiment.locks.dataset_lock`): a second `luseg simulate` into the same folder is refused in one
-line naming the PID, and `luseg reproduce` waits for it. Ctrl-C and SIGTERM stop the workers and say so in
-one line (exit 130).
+(data_tools.sim.writer). While it writes, the run holds the dataset folder's lock that its caller passes in
+(`lock`: the command and `luseg reproduce` pass `luseg.experiment.locks.dataset_lock`, which this layer may
+not import): a second `luseg simulate` into the same folder is refused in one line naming the PID, and
+`luseg reproduce` waits for it. Ctrl-C and SIGTERM stop the workers and say so in one line (exit 130).
 """
 
 from __future__ import annotations
 
-import argparse
+import contextlib
 import hashlib
 import json
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from data_tools.sim import labels, scenes, writer
 from data_tools.sim import plan as planning
 from data_tools.sim.pipeline import DATASET, TerrainJob, finished_job
 from data_tools.sim.pool import run_jobs
-from luseg.config import config_hash
+from data_tools.sim.yamlfile import stable_hash
 from luseg.errors import LusegError
 
 SIZE_RANGE = (16, 8192)  # pixels per side
@@ -75,11 +77,13 @@ def simulate(
     overwrite: bool = False,
     progress: bool = True,
     on_tick=None,
+    lock: Callable[[str | Path], contextlib.AbstractContextManager] | None = None,
 ) -> dict:
     """Generate the dataset; returns a summary (frames, splits, seconds, class pixel fractions).
 
     size: (height, width) or a HEIGHTxWIDTH string like `--size` (default: the presets' 480x640).
     clearance: the label clearance (m), written into every family's parameters (default: the presets').
+    lock: the dataset folder's lock, held while writing (None: no lock; module docstring).
     """
     size = image_size(size)
     if frames < 1:
@@ -100,11 +104,9 @@ def simulate(
     splits = planning.assign_splits(plans, defaults["splits"], seed)
     scene_of = {n: p.family for p in plans for n in p.names}
     jobs = [TerrainJob(p.index, p.family, p.names, int(seed), params[p.family]) for p in plans]
-    request = config_hash({"jobs": [(j.index, j.names, j.params) for j in jobs], "split": split,
+    request = stable_hash({"jobs": [(j.index, j.names, j.params) for j in jobs], "split": split,
                            "seed": int(seed), "code": _code_hash()}, length=16)  # fmt: skip
-    from luseg.experiment.locks import dataset_lock  # (loads torch: not at import, see SIZE_RANGE)
-
-    with dataset_lock(out):
+    with lock(out) if lock is not None else contextlib.nullcontext():
         t0 = time.perf_counter()
         results = _write_frames(
             Path(out), jobs, splits, scene_of, request, overwrite, (workers, progress, on_tick)
@@ -122,7 +124,7 @@ def simulate(
             "frames_per_terrain": fpt,
             "terrains": len(plans),
             "config": str(config) if config else None,
-            "presets_hash": config_hash(presets),
+            "presets_hash": stable_hash(presets),
             "presets": presets,
             **summary,
         })  # fmt: skip
@@ -211,54 +213,3 @@ def _summary(results: list[dict], plans, splits: dict[str, list[str]], families:
         "frames_with_negative": sum(1 for c in counts.values() if c[1] > 0),
         "frames_with_positive": sum(1 for c in counts.values() if c[2] > 0),
     }
-
-
-def _handler(args: argparse.Namespace) -> int:
-    summary = simulate(
-        args.out,
-        frames=args.frames,
-        scene_list=args.scenes,
-        size=args.size,
-        seed=args.seed,
-        workers=args.workers,
-        split=args.split,
-        clearance=args.clearance_m,
-        config=args.config,
-        frames_per_terrain=args.frames_per_terrain,
-        overwrite=args.overwrite,
-        progress=not args.quiet,
-    )
-    fps = summary["frames"] / max(summary["seconds"], 1e-9)
-    print(
-        f"wrote {summary['frames']} frames ({summary['terrains']} terrains) to {args.out} in "
-        f"{summary['seconds']:.1f} s ({fps:.1f} frames/s, {summary['workers']} workers); "
-        f"splits {summary['split_frames']}"
-    )
-    for fam, r in summary["class_pixel_fraction"].items():
-        print(
-            f"  {fam}: background {100 * r[0]:.2f} %  negative {100 * r[1]:.2f} %  positive {100 * r[2]:.2f} %"
-        )
-    return 0
-
-
-def register(commands) -> None:
-    from luseg.data.size import SIZE_HELP
-
-    p = commands.add(
-        "simulate", _handler, "generate a LunarSeg-sim RGB-D dataset (procedural lunar simulator)"
-    )
-    p.add_argument("--out", required=True, help="output folder (LunarSeg layout)")
-    p.add_argument("--frames", type=int, default=5143, help="number of frames (default: the paper's 5143)")
-    p.add_argument("--scenes", default=None, help="scene families, comma-separated (default HF,HR,LF,LR)")
-    p.add_argument("--size", default=None,
-                   help=f"image size, {SIZE_HELP} (default 480x640, 90 deg horizontal FOV)")  # fmt: skip
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    p.add_argument("--split", choices=("terrain", "random"), default="terrain",
-                   help="terrain-disjoint splits (default) or the paper's frame-level random split")  # fmt: skip
-    p.add_argument("--clearance-m", type=float, default=None, help="obstacle height/depth threshold (0.10)")
-    p.add_argument("--config", default=None, help="scene-preset YAML merged over data_tools/scenes.yaml")
-    p.add_argument("--frames-per-terrain", type=int, default=None, help="trajectory length in frames (64)")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace the dataset an earlier `luseg simulate` wrote in --out (only the files it wrote)")  # fmt: skip
-    p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from luseg import CLASS_COLORS, distributed
+from luseg.atomic import check_writable
 from luseg.config_schema import check_device
 from luseg.errors import LusegError
 from luseg.evaluation.evaluate import PRECISIONS, evaluate_run
@@ -82,6 +83,13 @@ def _cmd_predict(args: argparse.Namespace) -> int:
     if args.logits is not None and args.logits.suffix.lower() != ".npy":
         raise LusegError(f"{args.logits}: logits must be written to a .npy file")  # before the forward
     check_device(args.device)
+    for path in (
+        args.out,
+        args.labels,
+        args.logits,
+    ):  # a folder or read-only target: refused before the forward
+        if path is not None:
+            check_writable(path)
     logits, view = run_frame(args.run, args.rgb, args.depth, args.checkpoint, args.precision, args.device)
     pred = class_ids(logits, view.shape[:2])
     if args.out is not None:

@@ -185,8 +185,9 @@ def evaluate_run(
         check_value("--batch-size", batch_size, INT1)
     dist = dist or Dist(device=pick_device(device))
     run = Run(run_dir)
-    if not run.config.is_file():
-        run.read_config()  # the usual one-line "not a run folder" (and no folder made by the lock)
+    # Read (and schema-check) the config before the lock: a missing, cut or foreign config.yaml is one
+    # line, and no folder or file is made for it.
+    run.read_config()
     with own_run(dist, run):  # one writer per run folder; a refusal writes nothing
         return _evaluate(run, split, checkpoint, precision, data_root, dist, batch_size)
 

@@ -5,8 +5,8 @@ tags) and gives per profile its folder, extra `data.*` settings and, for a simul
 simulator's arguments (`simulate:`, the flags of `luseg simulate`; schema at the top of
 `experiments/datasets/lunarseg_sim.yaml`). The sweep never generates data: a missing folder is an
 error that prints the `luseg simulate` line (`simulate_hint`); `luseg reproduce` generates it first
-(`generate`), calling the simulator of `data_tools` as a plug-in (DESIGN §2: `luseg` never imports
-`data_tools` directly).
+(`generate`), calling the simulator of `data_tools` as a plug-in (`luseg` never imports `data_tools`
+directly: docs/architecture.md).
 
 A simulated dataset is complete or it is not there: the simulator lists its files in a manifest
 before the first frame and writes simulate.json after the last one (`dataset_state`). A folder with the
@@ -99,7 +99,8 @@ def missing_hint(dataset: Mapping[str, Any], profile: str, root: str) -> str:
 
 
 def generate(dataset: Mapping[str, Any], profile: str, root: str | Path) -> dict[str, Any]:
-    """Generate simulated `dataset` for `profile` into `root` (`data_tools.sim.simulate.simulate`);
+    """Generate simulated `dataset` for `profile` into `root` (`data_tools.sim.simulate.simulate`, holding
+    the folder's `dataset_lock`: the simulator sits below this layer and takes the lock it is given);
     returns the simulator's summary."""
     args = simulate_args(dataset, profile)
     if args is None:
@@ -115,10 +116,10 @@ def generate(dataset: Mapping[str, Any], profile: str, root: str | Path) -> dict
     # Values go in as written (a size stays "HEIGHTxWIDTH" text): the simulator reads its flags' values.
     kwargs = {SIMULATE_PARAMETERS.get(str(k), str(k)): v for k, v in args.items()}
     try:
-        inspect.signature(sim.simulate).bind(root, **kwargs)
+        inspect.signature(sim.simulate).bind(root, **kwargs, lock=dataset_lock)
     except TypeError as err:
         raise fail(dataset["file"], f"profiles.{profile}.simulate: {err}") from None
-    return sim.simulate(root, **kwargs)
+    return sim.simulate(root, **kwargs, lock=dataset_lock)
 
 
 def dataset_state(root: str | Path) -> str:

@@ -1,4 +1,4 @@
-"""Running a sweep plan: train the runs, write the bench files, one process per run (DESIGN §3.6-3.7).
+"""Running a sweep plan: train the runs, write the bench files, one process per run (docs/architecture.md).
 
 - **Skip, resume, continue.** An item with a finished copy (DONE in its folder, a linked folder, or any
   `<runs-root>/*/<run_id>` trained on the same data folder) is skipped and linked into every folder
@@ -26,7 +26,7 @@ import os
 import sys
 import time
 import traceback
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
@@ -35,8 +35,9 @@ from typing import Any, TextIO
 from luseg.config import EXPERIMENTS
 from luseg.errors import LusegError
 from luseg.experiment.datasets import missing_hint
-from luseg.experiment.locks import claim, dataset_lock, holder, wait_for
+from luseg.experiment.locks import claim, dataset_lock, holder
 from luseg.experiment.plan import BenchJob, Item, Plan, select_shard
+from luseg.experiment.schedule import Entry, Progress, Queue, duration
 from luseg.runs import Run, RunBusy, finished_copy, read_json, write_json
 
 # Measures one bench job and writes its rows (a JSON list) to the given file; raises on failure.
@@ -185,13 +186,6 @@ class Outcome:
     incomplete: list[str] = field(default_factory=list)
 
 
-def _duration(seconds: float) -> str:
-    seconds = round(seconds)
-    h, rem = divmod(seconds, 3600)
-    m, s = divmod(rem, 60)
-    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
-
-
 def _claim(plan: Plan, item: Item, runs_root: Path) -> contextlib.ExitStack:
     """The locks an item needs before the sweep says it works on it: its bench file, or its run folder
     and the home folder of each teacher not finished yet (the trainer would train it first)."""
@@ -204,44 +198,40 @@ def _claim(plan: Plan, item: Item, runs_root: Path) -> contextlib.ExitStack:
 
 @dataclass
 class _Loop:
-    """What `execute` shares between the items of one pass."""
+    """Working on one item: skip it (done, or its teacher failed), or train or bench it under its locks."""
 
     plan: Plan
     runs_root: Path
     run: Callable[[Item], None]  # trains or benches one item
-    say: Callable[[str], None]
-    total: int
-    left: set[str]  # run ids still to train or bench (for the ETA)
+    progress: Progress
     on_item: Callable[[Path | None], None] | None = None  # told the folder it works on (None: none now)
     result: Outcome = field(default_factory=Outcome)
     failed: set[str] = field(default_factory=set)
-    spent: list[float] = field(default_factory=list)
-    start: float = field(default_factory=time.perf_counter)
-
-    def head(self, k: int, item: Item, owned: bool) -> str:
-        seed = "" if item.seed is None else f", seed {item.seed}"
-        return f"[{k}/{self.total}] {item.name} ({item.label}{seed}){'' if owned else ' [dependency of this shard]'}"
 
     def skip_done(self, item: Item, head: str) -> bool:
         """Skip `item` when a finished copy exists (linked into its folders)."""
         if _materialise(item, self.runs_root, [item.folder, *item.links]) is None:
             return False
-        self.left.discard(item.run_id)
+        self.progress.left.discard(item.run_id)
         self.result.done.append(item.name)
-        self.say(f"{head}: done, skipped")
+        self.progress.say(f"{head}: done, skipped")
         return True
 
-    def attempt(self, k: int, item: Item, owned: bool) -> RunBusy | None:
-        """Skip, train or bench one item; a RunBusy when another process holds it (nothing said yet)."""
-        head = self.head(k, item, owned)
-        if self.skip_done(item, head):
-            return None
+    def skip_orphan(self, item: Item, head: str) -> bool:
+        """Skip `item` (as failed) when one of its teachers failed: it cannot train without it."""
         bad = [d for d in item.deps if d in self.failed]
-        if bad:
-            self.left.discard(item.run_id)
-            self.failed.add(item.run_id)
-            self.result.failed.append((item.name, f"skipped: its teacher {bad[0]} failed"))
-            self.say(f"{head}: skipped (teacher {bad[0]} failed)")
+        if not bad:
+            return False
+        self.progress.left.discard(item.run_id)
+        self.failed.add(item.run_id)
+        self.result.failed.append((item.name, f"skipped: its teacher {bad[0]} failed"))
+        self.progress.say(f"{head}: skipped (teacher {bad[0]} failed)")
+        return True
+
+    def attempt(self, entry: Entry) -> RunBusy | None:
+        """Skip, train or bench one item; a RunBusy when another process holds it (nothing said yet)."""
+        item, head = entry.item, self.progress.head(entry)
+        if self.skip_done(item, head) or self.skip_orphan(item, head):
             return None
         try:
             locks = _claim(self.plan, item, self.runs_root)
@@ -250,45 +240,74 @@ class _Loop:
         with locks:
             if self.skip_done(item, head):  # finished by another process since the first look
                 return None
-            if self.on_item is not None:
-                self.on_item(self.runs_root / item.folder / item.run_id)
-            try:
+            with self._telling(self.runs_root / item.folder / item.run_id):
                 return self.work(item, head)
-            finally:
-                if self.on_item is not None:
-                    self.on_item(None)
+
+    @contextlib.contextmanager
+    def _telling(self, folder: Path) -> Iterator[None]:
+        """Tell `on_item` the folder worked on in the block, and None after it."""
+        if self.on_item is not None:
+            self.on_item(folder)
+        try:
+            yield
+        finally:
+            if self.on_item is not None:
+                self.on_item(None)
 
     def work(self, item: Item, head: str) -> RunBusy | None:
-        eta = _duration(sum(self.spent) / len(self.spent) * len(self.left)) if self.spent else "n/a"
-        self.left.discard(item.run_id)
+        """Train or bench `item`; a RunBusy when a folder it needs turns out to be held (tried again later)."""
         state = status(item, self.runs_root)
         what = "benchmarking" if item.kind == "bench" else {"partial": "resuming"}.get(state, "training")
-        self.say(f"{head}: {what} (elapsed {_duration(time.perf_counter() - self.start)}, ETA {eta})")
+        self.progress.starting(item, head, what)
         t0 = time.perf_counter()
         try:
             self.run(item)
         except KeyboardInterrupt:
-            self.say(f"{head}: interrupted")
+            self.progress.say(f"{head}: interrupted")
             raise
         except RunBusy as err:  # a folder the claim could not foresee: let the loop come back to it
-            self.left.add(item.run_id)
+            self.progress.left.add(item.run_id)
             return err
         except Exception as err:  # one run's failure must not stop the sweep
-            self.failed.add(item.run_id)
-            message = f"{type(err).__name__}: {err}" if not isinstance(err, LusegError) else str(err)
-            self.result.failed.append((item.name, message))
-            traceback.print_exc(file=sys.stderr)
-            self.say(f"{head}: FAILED ({message.splitlines()[0] if message else type(err).__name__})")
-            self.spent.append(time.perf_counter() - t0)
+            self._failed(item, head, err)
+            self.progress.spent.append(time.perf_counter() - t0)
             return None
-        self.spent.append(time.perf_counter() - t0)
+        self.progress.spent.append(time.perf_counter() - t0)
+        self._finished(item, head)
+        return None
+
+    def _failed(self, item: Item, head: str, err: Exception) -> None:
+        """Record and say a run's failure; called while `err` is handled, so its traceback prints."""
+        self.failed.add(item.run_id)
+        message = f"{type(err).__name__}: {err}" if not isinstance(err, LusegError) else str(err)
+        self.result.failed.append((item.name, message))
+        traceback.print_exc(file=sys.stderr)
+        self.progress.say(f"{head}: FAILED ({message.splitlines()[0] if message else type(err).__name__})")
+
+    def _finished(self, item: Item, head: str) -> None:
+        """After a run returned: done (linked into its folders), or stopped before DONE."""
         if _materialise(item, self.runs_root, [item.folder, *item.links]) is None:
             self.result.incomplete.append(item.name)
-            self.say(f"{head}: stopped before DONE (rerun to continue)")
+            self.progress.say(f"{head}: stopped before DONE (rerun to continue)")
         else:
             self.result.trained.append(item.name)
-            self.say(f"{head}: done in {_duration(self.spent[-1])}")
-        return None
+            self.progress.say(f"{head}: done in {duration(self.progress.spent[-1])}")
+
+
+def _drain(loop: _Loop, queue: Queue) -> None:
+    """Try the queue's items until none is left, putting off (in one line each) those it cannot do now."""
+    say, head = loop.progress.say, loop.progress.head
+    while queue:
+        entry = queue.next(loop.progress)
+        if queue.put_off_bench(entry):
+            say(
+                f"{head(entry)}: put off until the runs other processes hold are finished (timings need a quiet machine)"
+            )
+            continue
+        err = loop.attempt(entry)
+        if err is not None:  # another shard (or a second launch of this one) is on it
+            queue.busy.append((entry, err))
+            say(f"{head(entry)}: skipped: in use by PID {err.pid or 'unknown'}; coming back to it")
 
 
 def execute(
@@ -313,32 +332,10 @@ def execute(
     check_data(plan, todo)
     write_manifests(plan, runs_root)
     run = partial(_run_item, plan, runs_root, bench=bench, device=device, experiments=experiments)
-    loop = _Loop(plan, runs_root, run, partial(print, file=out, flush=True), len(selection),
-                 {item.run_id for item in todo}, on_item)  # fmt: skip
-    queue = [(k, item, owned) for k, (item, owned) in enumerate(selection, 1)]
-    busy: list[tuple[int, Item, bool, RunBusy]] = []  # held by another process: come back at the end
-    later: list[tuple[int, Item, bool]] = []  # bench items put off until no run here is in use elsewhere
-    while queue or busy or later:
-        if not queue and busy:
-            k, item, owned, err = busy.pop(0)
-            loop.say(f"{loop.head(k, item, owned)}: waiting for PID {err.pid or 'unknown'} ({err.label})")
-            wait_for(err)
-            queue.append((k, item, owned))
-        elif not queue:
-            queue.append(later.pop(0))
-        k, item, owned = queue.pop(0)
-        if item.kind == "bench" and any(b[1].kind == "train" for b in busy):  # timings need a quiet machine
-            later.append((k, item, owned))
-            loop.say(
-                f"{loop.head(k, item, owned)}: put off until the runs other processes hold are finished (timings need a quiet machine)"
-            )
-            continue
-        err = loop.attempt(k, item, owned)
-        if err is not None:  # another shard (or a second launch of this one) is on it
-            busy.append((k, item, owned, err))
-            loop.say(
-                f"{loop.head(k, item, owned)}: skipped: in use by PID {err.pid or 'unknown'}; coming back to it"
-            )
+    say = partial(print, file=out, flush=True)
+    progress = Progress(say, len(selection), {item.run_id for item in todo})
+    loop = _Loop(plan, runs_root, run, progress, on_item)
+    _drain(loop, Queue([Entry(k, item, owned) for k, (item, owned) in enumerate(selection, 1)]))
     return loop.result
 
 

@@ -1,4 +1,4 @@
-"""`luseg export RUN --format onnx`: a run's inference network as an ONNX model, checked in ONNX Runtime (issue 14).
+"""`luseg export RUN --format onnx`: a run's inference network as an ONNX model, checked in ONNX Runtime.
 
 What is exported: the run's inference network (`luseg.inference.onnx.export_onnx`: rgb and depth in,
 logits out, the batch axis dynamic), built from the checkpoint with the test-time config
@@ -12,7 +12,7 @@ pixels, else the command fails with one line and writes nothing (the model goes 
 beside `--out` and is written to `--out`, atomically, only after the check). `--precision int8`
 quantizes that fp32 model (`luseg.inference.onnx_int8.quantize_int8`, calibrated on training frames; the measured
 choice of its settings is in that module) and reports its agreement against eager fp32 too, with
-issue 14's goal (≥ 99 % of pixels, mIoU within 0.5 points) and whether it is met. Latency (batch 1,
+the int8 goal (≥ 99 % of pixels, mIoU within 0.5 points) and whether it is met. Latency (batch 1,
 median) of torch eager fp32, ORT fp32 and ORT int8 is measured on this machine at equal threads. Everything goes to `FILE.onnx.json` beside the model, with the CPU and its flags.
 """
 
@@ -34,7 +34,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from luseg.atomic import write_with
+from luseg.atomic import check_writable, write_with
 from luseg.benchmark.bench import torch_threads
 from luseg.benchmark.measure import latency_stats, time_forward
 from luseg.benchmark.parity import parity
@@ -56,8 +56,8 @@ from luseg.runs import Run, model_label, run_id, write_json
 SCHEMA = "luseg.onnx/1"
 FORMATS = ("onnx",)
 PRECISIONS = ("fp32", "int8")
-FP32_MIN_AGREEMENT = 0.999  # below this the export fails (issue 14 item 2)
-INT8_GOAL = {"agreement": 0.99, "miou_points": 0.5}  # reported, not enforced (issue 14 item 1)
+FP32_MIN_AGREEMENT = 0.999  # below this the export fails
+INT8_GOAL = {"agreement": 0.99, "miou_points": 0.5}  # reported, not enforced
 
 
 # --- frames and the comparison ----------------------------------------------------------------------
@@ -198,6 +198,8 @@ def export_run(
     _check_choices(fmt, precision)
     ort, onnx = require("onnxruntime"), require("onnx")
     out = Path(out)
+    for path in (out, sidecar(out)):  # a folder or read-only target is refused before the export's work
+        check_writable(path)
     model, cfg, ckpt = load_run_model(Run(run_dir), checkpoint)
     model.eval()
     test = load_frames(cfg, split, frames, data_root)

@@ -30,6 +30,11 @@ def write_report(
     """Write reports/tables/*.md|csv (and figures); returns the written paths."""
     out = Path(out)
     tables, collection = build_tables(runs, out, profile, timestamp, bench)
+    if figures:  # a torn metrics.jsonl is refused before any table is written, not half-way through
+        for name in FIGURE_TABLES:
+            for row in collection.rows(name)[0]:
+                for run in row.runs:
+                    run.curves()
     written = []
     for name, table in tables.items():
         for suffix, text in ((".md", table.markdown()), (".csv", table.csv())):

@@ -10,6 +10,7 @@ counts `eval/test_counts.npz` with `luseg.metrics.compute_metrics`.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +33,7 @@ class RunInfo:
     env: dict[str, Any]
     eval: dict[str, Any]
     _counts: SplitCounts | None = None
+    _curves: list[dict[str, Any]] | None = None
 
     @property
     def counts(self) -> SplitCounts:
@@ -55,17 +57,25 @@ class RunInfo:
         return compute_metrics(counts.scenes[scene].matrix) if scene in counts.scenes else {}
 
     def curves(self) -> list[dict[str, Any]]:
-        return Run(self.path).read_metrics()
+        if self._curves is None:
+            self._curves = Run(self.path).read_metrics()
+        return self._curves
 
 
 def load_run(path: Path) -> RunInfo | None:
-    """The finished run at `path` (None without DONE or without test counts)."""
+    """The finished run at `path` (None without DONE or without test counts). A finished run whose
+    files cannot be read (a cut config.yaml, a torn env.json) raises LusegError naming the file."""
     run = Run(path)
     if not run.is_done() or not run.eval_counts("test").is_file():
         return None
     env = read_json(run.env) if run.env.is_file() else {}
     ev = read_json(run.eval_json("test")) if run.eval_json("test").is_file() else {}
     return RunInfo(path, path.name, run.read_config(), env, ev)
+
+
+def short_reason(path: Path, err: LusegError) -> str:
+    """`err` without the run folder's own path in front of its file names (the table names the run)."""
+    return str(err).replace(f"{path}{os.sep}", "")
 
 
 @dataclass
@@ -77,7 +87,8 @@ class Row:
     planned: int
     model: str | None = None
     config: dict[str, Any] | None = None  # a representative config (runtime matching)
-    missing: list[str] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)  # planned runs without DONE or test counts
+    unusable: list[str] = field(default_factory=list)  # "path (why)": finished runs the table cannot use
 
     @property
     def seeds(self) -> list[int]:
@@ -92,6 +103,7 @@ class Collection:
         if not self.root.is_dir():
             raise LusegError(f"--runs {self.root}: not a folder")
         self._cache: dict[Path, RunInfo | None] = {}
+        self.problems: dict[Path, str] = {}  # run folder -> why its files could not be read
         self.profile = profile or self._only_profile()
         self.manifests: dict[str, dict[str, Any]] = {}
         for path in sorted(self.root.glob(f"*/sweep-{self.profile}.json")):
@@ -118,8 +130,14 @@ class Collection:
     def run(self, path: Path) -> RunInfo | None:
         key = path.absolute()
         if key not in self._cache:
-            self._cache[key] = load_run(path)
+            try:
+                self._cache[key] = load_run(path)
+            except LusegError as err:  # the table names it instead of losing it without a word
+                self._cache[key], self.problems[key] = None, short_reason(path, err)
         return self._cache[key]
+
+    def problem(self, path: Path) -> str | None:
+        return self.problems.get(path.absolute())
 
     def find(self, rel: str, rid: str) -> RunInfo | None:
         """The run at `<runs>/<rel>`, else a finished copy `<runs>/*/<rid>` (merged shards, unlinked aliases)."""
@@ -147,9 +165,15 @@ class Collection:
             row = rows.setdefault(entry["label"], Row(entry["label"], [], 0, entry.get("model")))
             row.planned += 1
             run = self.find(entry["path"], entry["run_id"])
-            if run is None:
+            if run is None and (why := self.problem(self.root / entry["path"])):
+                row.unusable.append(f"{entry['path']} ({why})")
+            elif run is None:
                 row.missing.append(entry["path"])
-            elif run.config.get("profile") == self.profile:
+            elif run.config.get("profile") != self.profile:
+                row.unusable.append(
+                    f"{entry['path']} (profile {run.config.get('profile')}, not {self.profile})"
+                )
+            else:
                 row.runs.append(run)
                 row.config = row.config or run.config
         return list(rows.values())
@@ -168,14 +192,15 @@ class Collection:
             key = semantic_config(run.config)
             key.pop("seed", None)
             groups.setdefault(config_hash(key), []).append(run)
-        rows = [
-            Row(_fallback_label(g[0].config), g, len(g), g[0].model, g[0].config) for g in groups.values()
-        ]
+        rows = [Row(fallback_label(g[0].config), g, len(g), g[0].model, g[0].config) for g in groups.values()]
         rows.sort(key=lambda r: (display_rank(r.model), r.label))
+        broken = [f"{p.name} ({why})" for p in sorted(folder.glob("*")) if (why := self.problem(p))]
+        if rows and broken:  # no manifest to say which row they belong to: the header names them once
+            rows[0].unusable += broken
         return rows
 
 
-def _fallback_label(cfg: Mapping[str, Any]) -> str:
+def fallback_label(cfg: Mapping[str, Any]) -> str:
     """A row label from the config alone (no manifest): the model's label and what sets it apart."""
     if imported := imported_label(cfg):  # a published checkpoint (luseg import-weights)
         return imported

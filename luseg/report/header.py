@@ -17,6 +17,7 @@ from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
 from luseg.data.size import size_text
 from luseg.hardware import RELEVANT_FLAGS
 from luseg.report.collect import Row, RunInfo
+from luseg.runs import run_threads
 
 AVERAGING = (
     "dataset-level confusion matrix summed over the test images; mAcc / mIoU / mF1 = nanmean over the "
@@ -41,6 +42,7 @@ def header_block(
         f"- Inputs: {inputs_line(runs)}",
         f"- Seeds: {_seeds_line(rows)}",
         f"- Hardware (training): {hardware_line(r.env for r in runs)}",
+        f"- Threads: {threads_line(rows)}",
         f"- Date: {date_line(runs, timestamp)}",
         f"- Averaging: {AVERAGING}",
         f"- Model selection: {selection_line(runs)}",
@@ -79,7 +81,28 @@ def _runs_line(profile: str, rows: Sequence[Row], manifest: Mapping[str, Any] | 
         text += f" of the {planned} the sweep manifest {manifest.get('sweep')}/sweep-{profile}.json lists"
     else:
         text += " found in the runs folder (no sweep manifest: rows grouped by config)"
-    return text + (f"; without DONE or test counts: {', '.join(missing)}" if missing else "")
+    unusable = [u for row in rows for u in row.unusable]
+    text += f"; without DONE or test counts: {', '.join(missing)}" if missing else ""
+    return text + (f"; finished but not used: {'; '.join(unusable)}" if unusable else "")
+
+
+def threads_line(rows: Sequence[Row]) -> str:
+    """The CPU thread count the runs trained with (`run_threads`; 0: not recorded): one count, or
+    which row used which. Rows trained with different counts differ in rounding and in seconds per epoch."""
+    counts = {row.label: sorted({run_threads(r.path) or 0 for r in row.runs}) for row in rows if row.runs}
+    found = sorted({c for cs in counts.values() for c in cs})
+    if not found:
+        return "n/a (no runs)"
+    if found == [0]:
+        return "unknown (neither timing.json nor env.json records it)"
+    if len(found) == 1:
+        return f"{found[0]} per run"
+    per_row = "; ".join(f"{label} {_counts_text(cs)}" for label, cs in counts.items())
+    return f"mixed ({_counts_text(found)}) — the rows were trained with different thread counts: {per_row}"
+
+
+def _counts_text(counts: Sequence[int]) -> str:
+    return " and ".join(str(c) if c else "unknown" for c in counts)
 
 
 def _image_counts(runs: Sequence[RunInfo]) -> str:
@@ -138,7 +161,7 @@ def date_line(runs: Sequence[RunInfo], timestamp: str | None) -> str:
 
 
 def dataset_line(manifest: Mapping[str, Any] | None, runs: Sequence[RunInfo]) -> str:
-    """The dataset named as the issue asks: LunarSeg-sim with its generator seed and size, or the release."""
+    """The dataset named in full: LunarSeg-sim with its generator seed and size, or the release."""
     ds = dict((manifest or {}).get("dataset") or {})
     if not ds:
         roots = sorted({str((r.config.get("data") or {}).get("root")) for r in runs})

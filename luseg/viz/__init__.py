@@ -1,5 +1,5 @@
-"""The viewer layer: `luseg view` shows every model of a run or sweep side by side in rerun (issue 6
-item 5; DESIGN §3.6 `viz.rrd`; tooling spec §1).
+"""The viewer layer: `luseg view` shows every model of a run or sweep side by side in rerun (a run's
+own recording is its `viz.rrd`), and draws the overlay sheet.
 
 Read bottom-up, each module one step of the view:
   selection   which finished runs to show, one per variant, in the paper's order, and their labels

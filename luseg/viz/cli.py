@@ -1,4 +1,4 @@
-"""`luseg view`: every model of a run or sweep side by side in one rerun recording (issue 6 item 5).
+"""`luseg view`: every model of a run or sweep side by side in one rerun recording.
 
 `view()` runs the viewer layer top to bottom — select the runs (selection), load the frames and
 predict (frames), then log them (rerun_log) and/or draw the overlay sheet (sheet) — and `register`
@@ -8,6 +8,9 @@ adds the command line.
 from __future__ import annotations
 
 import argparse
+import os
+import shutil
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -22,7 +25,7 @@ from luseg.viz.frames import (
     predictions_at,
 )
 from luseg.viz.rerun_log import log_all, open_recording, recording_id, write_recording
-from luseg.viz.selection import find_runs, models_from_labels, select_runs
+from luseg.viz.selection import find_runs, models_from_runs, select_runs
 from luseg.viz.sheet import write_sheet
 
 if TYPE_CHECKING:
@@ -52,6 +55,8 @@ def view(
         raise LusegError(f"{out}: the recording must be a .rrd file")
     if sheet is not None and Path(sheet).suffix.lower() != ".png":
         raise LusegError(f"{sheet}: the sheet must be a .png file")
+    if out is None and spawn and sheet is None:
+        check_viewer()
     selected = select_runs(find_runs(target))
     cfgs = [run.read_config() for _, run in selected]
     datasets = [build_dataset(data_config(c, data_root), split, train=False) for c in cfgs]
@@ -59,7 +64,7 @@ def view(
     indices = frame_indices(len(datasets[0]), frames)
     shown = build_dataset({**data_config(cfgs[0], data_root), "size": display_size(cfgs)}, split, train=False)
     frame_list = load_frames(shown, indices)
-    models = models_from_labels([label for label, _ in selected])
+    models = models_from_runs(selected)
     dev = pick_device(device)
     preds = {}
     for m, (_, run), ds in zip(models, selected, datasets):
@@ -80,6 +85,23 @@ def view(
     if sheet is not None:
         result["sheet"] = write_sheet(sheet, frame_list, models, preds)
     return result
+
+
+def check_viewer() -> None:
+    """Refuse, before any prediction, to stream to a viewer that cannot open: `rerun` is not on PATH
+    (rerun's spawn looks for it there), or a Linux machine has no display to show its window on."""
+    if shutil.which("rerun") is None:
+        why = "no rerun viewer on PATH (pip install rerun-sdk puts one there)"
+    elif sys.platform.startswith("linux") and not (
+        os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")
+    ):
+        why = "no display on this machine (DISPLAY and WAYLAND_DISPLAY are unset)"
+    else:
+        return
+    raise LusegError(
+        f"luseg view: cannot open a viewer: {why}; write a recording with --out FILE.rrd and open it "
+        "with `rerun FILE.rrd` where a viewer runs"
+    )
 
 
 # --- command line ----------------------------------------------------------------------------------

@@ -1,9 +1,11 @@
 """How one prediction differs from the ground truth on one frame: the error map and the frame's mIoU.
 
-Error classes (ERROR_CLASSES, drawn with their own AnnotationContext at /error): correct black, false
-negative (obstacle predicted as background) red, false positive (background predicted as obstacle)
-yellow, wrong obstacle class (crater <-> rock) magenta, ignore grey. The frame's mIoU is the obstacle
-mIoU of `luseg.metrics` (DESIGN §3.2) on that frame alone.
+Error classes (ERROR_CLASSES, drawn with their own AnnotationContext at /error and named in the
+sheet's legend): correct black, missed obstacle (false negative: obstacle predicted as background) red,
+false alarm (false positive: background predicted as obstacle) yellow, wrong obstacle class
+(crater <-> rock) magenta, ignore grey. The names are what a reader sees (viewer hover, legend), so
+they say what happened rather than the confusion-matrix cell. The frame's mIoU is the obstacle mIoU of
+`luseg.metrics` on that frame alone.
 """
 
 from __future__ import annotations
@@ -16,9 +18,9 @@ from luseg import IGNORE_INDEX, NUM_CLASSES
 IGNORE_COLOR = (128, 128, 128)
 ERROR_CLASSES = (
     (0, "correct", (0, 0, 0)),
-    (1, "false_negative", (230, 25, 25)),
-    (2, "false_positive", (255, 225, 25)),
-    (3, "wrong_obstacle_class", (240, 50, 230)),
+    (1, "missed obstacle (FN)", (230, 25, 25)),
+    (2, "false alarm (FP)", (255, 225, 25)),
+    (3, "wrong obstacle class", (240, 50, 230)),
     (4, "ignore", IGNORE_COLOR),
 )
 FN, FP, WRONG, IGNORED = 1, 2, 3, 4

@@ -3,8 +3,11 @@
 Every model must be scored on the same samples of the same dataset (`check_same_data`); frames are
 spread evenly over the split. Frames are shown at the largest input size of the runs (or the stored
 size if any run uses it); each prediction is made at its own run's input size and resized to the frame
-with nearest neighbours, so no class id is invented. Depth is shown in metres when the dataset knows
-the scale, else as the normalised network input.
+with nearest neighbours, so no class id is invented.
+
+Depth is shown as the network reads it: the first run's `data.depth_mode` normalisation
+(`luseg.data.depth`), because metres over a 1-60 m range hide the 2-10 m band where craters and rocks
+are. The depth in metres travels beside it where the dataset knows the scale.
 """
 
 from __future__ import annotations
@@ -22,14 +25,17 @@ from luseg.runs import Run
 
 @dataclass
 class Frame:
-    """One test frame at display size: rgb uint8 [H,W,3], depth float32 [H,W], gt uint8 [H,W]."""
+    """One test frame at display size: rgb uint8 [H,W,3], gt uint8 [H,W], and depth float32 [H,W] as
+    the network reads it (normalised to [0, 1], 0 = no depth) with `encoding` saying how; `metres` is
+    the stored depth in metres (0 = none), None where the dataset does not know the scale."""
 
     rgb: np.ndarray
     depth: np.ndarray
     gt: np.ndarray
-    depth_in_metres: bool = True
+    metres: np.ndarray | None = None
     name: str = ""
     scene: str = ""
+    encoding: str = ""
 
 
 def resize_labels(labels: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -88,21 +94,31 @@ def check_same_data(runs: Sequence[tuple[str, Run]], datasets: Sequence[Any]) ->
 # --- frames and predictions -------------------------------------------------------------------------
 
 
+def depth_encoding(mode: str, *, near_m: float, max_range_m: float) -> str:
+    """How `luseg.data.depth.normalise` maps depth z in `mode`, in a few words ("inverse: 1 m / z")."""
+    if mode == "inverse":
+        return f"inverse: {near_m:g} m / z"
+    if mode == "metric":
+        return f"metric: z / {max_range_m:g} m"
+    if mode == "max":
+        return "max: z / image max"
+    return mode
+
+
 def load_frames(dataset: Any, indices: Sequence[int]) -> list[Frame]:
-    """Frames at the dataset's (display) size: RGB uint8, depth in metres if known, else normalised."""
+    """Frames at the dataset's (display) size: RGB uint8, the normalised depth of the dataset's
+    `depth_mode`, and the depth in metres where the scale is known."""
+    encoding = depth_encoding(dataset.depth_mode, near_m=dataset.near_m, max_range_m=dataset.max_range_m)
     out = []
     for i in indices:
         item = dataset[i]
         rgb = np.rint(item["rgb"].numpy().transpose(1, 2, 0) * 255).astype(np.uint8)
         label = item["label"].numpy().astype(np.uint8)
         metres = dataset.depth_metres(i)
-        if metres is not None:
-            depth = resize_labels(metres, label.shape)  # nearest: no depth values invented
-        else:
-            depth = item["depth"][0].numpy()
-        out.append(
-            Frame(rgb, depth.astype(np.float32), label, metres is not None, item["name"], item["scene"])
-        )
+        if metres is not None:  # nearest: no depth values invented
+            metres = resize_labels(metres, label.shape).astype(np.float32)
+        depth = item["depth"][0].numpy().astype(np.float32)
+        out.append(Frame(rgb, depth, label, metres, item["name"], item["scene"], encoding))
     return out
 
 

@@ -1,24 +1,31 @@
 """The rerun recording of a view: entity layout, blueprint, frames, training curves, the .rrd file.
 
-Written against rerun-sdk 0.41 as tooling spec §1 describes it: one `rr.RecordingStream` per recording
-(no global `rr.init`), `save(path, default_blueprint=...)` *before* any `log`, JPEG RGB, uint8
-segmentation, a capped number of frames.
+Written against rerun-sdk 0.41: one `rr.RecordingStream` per recording (no global `rr.init`, so two
+recordings never share state), `save(path, default_blueprint=...)` *before* any `log` (the blueprint
+must lead the file), JPEG RGB, uint8 segmentation, a capped number of frames (the file stays small).
 
 Entity layout (timeline `frame` = position 0..N-1 of the logged test frames, `step` = training epoch):
 
-    /                      static AnnotationContext: the classes, paper palette (DESIGN §1)
+    /                      static AnnotationContext: the classes, paper palette
     /rgb                   EncodedImage (JPEG)                                      frame
-    /depth                 DepthImage, metres (meter=1.0, turbo) or normalised      frame
+    /depth                 EncodedImage (JPEG): the normalised network input, viridis frame
+    /depth/metres          DepthImage in metres (meter=1.0), where the scale is known frame
     /gt                    SegmentationImage uint8 (255 = ignore)                   frame
     /pred/<model>          SegmentationImage uint8, opacity 0.5 (overlaid on /rgb)  frame
-    /error                 static AnnotationContext of the error classes (ERROR_CLASSES)
+    /error                 static AnnotationContext of the error classes (ERROR_CLASSES):
+                           the viewer names each error colour (missed obstacle, false alarm, ...)
     /error/<model>         SegmentationImage uint8 of ERROR_CLASSES                 frame
     /metrics/miou/<model>  Scalars: the frame's obstacle mIoU (absent when NaN)     frame
     /info                  TextDocument: frame name, scene, each model's mIoU       frame
     /train/<model>/<term>  Scalars: loss terms, lr, val_mIoU from metrics.jsonl     step
 
 `<model>` is the entity key of the model's label (`Model.key`: `luseg`, `luseg-λ0`, `inconseg`);
-views show the label itself.
+views and series show its table title (`Model.title`).
+
+The depth view shows what the network reads, the same picture as the sheet's depth tile
+(`luseg.viz.sheet.colorize_depth`): depth in metres on the viewer's own range spends the colours on the
+1-60 m far field, and the 2-10 m ground where craters and rocks are comes out one flat colour. The
+metric depth stays in /depth/metres (its own view, hover gives metres).
 """
 
 from __future__ import annotations
@@ -37,12 +44,13 @@ from luseg import CLASS_COLORS, CLASS_NAMES, IGNORE_INDEX
 from luseg.viz.error_map import ERROR_CLASSES, IGNORE_COLOR, error_map, frame_miou
 from luseg.viz.frames import Frame
 from luseg.viz.selection import Model
+from luseg.viz.sheet import colorize_depth
 
 if TYPE_CHECKING:  # rerun is imported where it is used: `luseg --help` stays fast
     import rerun as rr
     import rerun.blueprint as rrb
 
-APP_ID = "luseg-view"  # tooling §1.1: alphanumerics, '_ - space [ ] :' only
+APP_ID = "luseg-view"  # rerun application ids: alphanumerics, '_ - space [ ] :' only
 BATCH_BYTES = 4 << 20
 
 
@@ -65,32 +73,39 @@ def error_annotations() -> list[rr.AnnotationInfo]:
 
 
 def make_blueprint(models: Sequence[Model]) -> rrb.Blueprint:
-    """Inputs (RGB, depth, GT) in one row; one prediction-over-RGB view per model in a grid; error
-    maps and curves (per-frame mIoU, total loss, val mIoU, every term per model) below (tooling §1.3)."""
+    """Inputs (RGB, depth as the network reads it / in metres, GT) in one row; one prediction-over-RGB
+    view per model in a grid; error maps and curves (per-frame mIoU, total loss, val mIoU, every term
+    per model) below."""
     import rerun.blueprint as rrb
 
+    depth = rrb.Tabs(
+        # "+ /depth" alone: the default "$origin/**" would draw /depth/metres over the input picture
+        rrb.Spatial2DView(name="Depth", origin="/depth", contents=["+ /depth"]),
+        rrb.Spatial2DView(name="Depth (m)", origin="/depth/metres"),
+        name="Depth",
+    )
     inputs = rrb.Horizontal(
         rrb.Spatial2DView(name="RGB", origin="/rgb"),
-        rrb.Spatial2DView(name="Depth", origin="/depth"),
+        depth,
         rrb.Spatial2DView(name="Ground truth", origin="/gt"),
         name="Inputs",
     )
     overlays = rrb.Grid(
         *[
-            rrb.Spatial2DView(name=m.label, origin="/", contents=["+ /rgb", f"+ /pred/{m.key}"])
+            rrb.Spatial2DView(name=m.title, origin="/", contents=["+ /rgb", f"+ /pred/{m.key}"])
             for m in models
         ],
         name="Predictions",
     )
     errors = rrb.Grid(
-        *[rrb.Spatial2DView(name=f"{m.label} errors", origin=f"/error/{m.key}") for m in models],
-        name="Errors (red FN, yellow FP, magenta wrong class)",
+        *[rrb.Spatial2DView(name=f"{m.title} errors", origin=f"/error/{m.key}") for m in models],
+        name="Errors (red missed, yellow false alarm, magenta wrong class)",
     )
     curves = rrb.Tabs(
         rrb.TimeSeriesView(name="per-frame mIoU (frame)", origin="/metrics/miou"),
         rrb.TimeSeriesView(name="train loss (step)", contents=[f"+ /train/{m.key}/total" for m in models]),
         rrb.TimeSeriesView(name="val mIoU (step)", contents=[f"+ /train/{m.key}/val_mIoU" for m in models]),
-        *[rrb.TimeSeriesView(name=f"{m.label} (step)", origin=f"/train/{m.key}") for m in models],
+        *[rrb.TimeSeriesView(name=f"{m.title} (step)", origin=f"/train/{m.key}") for m in models],
         name="Curves",
     )
     layout = rrb.Vertical(inputs, overlays, rrb.Horizontal(errors, curves), row_shares=[1.0, 2.0, 1.5])
@@ -136,7 +151,7 @@ def log_static(rec: rr.RecordingStream, models: Sequence[Model]) -> None:
     rec.log("/error", rr.AnnotationContext(error_annotations()), static=True)
     for m in models:
         rec.log(
-            f"/metrics/miou/{m.key}", rr.SeriesLines(names=m.label, colors=[m.color], widths=2), static=True
+            f"/metrics/miou/{m.key}", rr.SeriesLines(names=m.title, colors=[m.color], widths=2), static=True
         )
 
 
@@ -156,11 +171,7 @@ def log_frame(
 
     rec.set_time("frame", sequence=int(index))
     rec.log("/rgb", rr.Image(frame.rgb, color_model="RGB").compress(jpeg_quality=85))
-    depth = np.ascontiguousarray(frame.depth, dtype=np.float32)
-    if frame.depth_in_metres:
-        rec.log("/depth", rr.DepthImage(depth, meter=1.0, colormap="turbo"))
-    else:  # unknown scale: the normalised network input, on a fixed [0, 1] range
-        rec.log("/depth", rr.DepthImage(depth, meter=1.0, colormap="turbo", depth_range=(0.0, 1.0)))
+    log_depth(rec, frame)
     gt = frame.gt.astype(np.uint8)
     rec.log("/gt", rr.SegmentationImage(gt))
     scores: dict[str, float] = {}
@@ -176,8 +187,21 @@ def log_frame(
     return scores
 
 
+def log_depth(rec: rr.RecordingStream, frame: Frame) -> None:
+    """/depth: the colourised network input (as on the sheet); /depth/metres where the scale is known."""
+    import rerun as rr
+
+    picture = np.ascontiguousarray(colorize_depth(frame.depth))
+    rec.log("/depth", rr.Image(picture, color_model="RGB").compress(jpeg_quality=90))
+    if frame.metres is not None:
+        metres = np.ascontiguousarray(frame.metres, dtype=np.float32)
+        rec.log("/depth/metres", rr.DepthImage(metres, meter=1.0, colormap="turbo"))
+
+
 def _frame_text(frame: Frame, scores: Mapping[str, float]) -> str:
     lines = [f"**{frame.name or 'frame'}**" + (f" (scene {frame.scene})" if frame.scene else ""), ""]
+    if frame.encoding:
+        lines += [f"depth shown as the network reads it ({frame.encoding})", ""]
     lines += [f"- {key}: mIoU {_pct(v)}" for key, v in scores.items()]
     return "\n".join(lines)
 
@@ -215,7 +239,7 @@ def log_curves(rec: rr.RecordingStream, model: Model, rows: Sequence[Mapping[str
     for term, points in series.items():
         path = f"/train/{model.key}/{term}"
         rec.log(
-            path, rr.SeriesLines(names=f"{model.label} {term}", colors=[model.color], widths=2), static=True
+            path, rr.SeriesLines(names=f"{model.title} {term}", colors=[model.color], widths=2), static=True
         )
         for step, value in points:
             rec.set_time("step", sequence=step)
@@ -243,7 +267,7 @@ def log_all(
         log_curves(rec, m, (curves or {}).get(m.key, []))
     bar = tqdm(frames, desc="log frames", unit="frame", file=sys.stderr, disable=not progress, leave=False)
     for i, frame in enumerate(bar):
-        log_frame(rec, i, frame, {m.key: preds[m.key][i] for m in models}, {m.key: m.label for m in models})
+        log_frame(rec, i, frame, {m.key: preds[m.key][i] for m in models}, {m.key: m.title for m in models})
 
 
 def write_recording(

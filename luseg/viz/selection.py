@@ -4,8 +4,11 @@ Runs come from `luseg.runs.finished_runs`; one run per variant is kept (the lowe
 sorted by `luseg.models.registry.display_rank` (the paper's order). A label is the run's model config
 name plus the config keys that tell it apart from the other runs of that model (`luseg`,
 `luseg-λ0`, `luseg-improved`) — the config name, not the registry's table label, because the label is
-also the recording's entity key. `models_from_labels` turns the labels into the `Model`s a recording
-and the sheet draw: label, entity-safe key, line colour.
+also the recording's entity key. A model's `title` is the name the report's tables give its run (the
+sweep manifest's row label, else the registry's `display_label` plus what sets the run apart): the
+sheet's columns use it, so a picture and a table name a model alike. `models_from_runs` (or
+`models_from_labels`) turns them into the `Model`s a recording and the sheet draw: label, title,
+entity-safe key, line colour.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from typing import Any
 
 from luseg.errors import LusegError
 from luseg.models.registry import display_rank
-from luseg.runs import Run, finished_runs, imported_label, model_label, semantic_config
+from luseg.runs import Run, finished_runs, imported_label, model_label, read_json, semantic_config
 
 # Config keys that never name a variant (the seed is a repeat, the rest are shown another way).
 LABEL_IGNORED = ("seed", "profile", "recipe", "model_config")
@@ -182,19 +185,22 @@ def entity_key(label: str) -> str:
 
 @dataclass(frozen=True)
 class Model:
-    """One model of the recording: its readable label, entity key and line colour."""
+    """One model of the recording: its label (entity key source), table title and line colour."""
 
     label: str
     key: str = ""
     color: tuple[int, int, int] = MODEL_COLORS[0]
+    title: str = ""
 
     def __post_init__(self) -> None:
         if not self.key:
             object.__setattr__(self, "key", entity_key(self.label))
+        if not self.title:
+            object.__setattr__(self, "title", self.label)
 
 
-def models_from_labels(labels: Sequence[str]) -> list[Model]:
-    """Models with unique entity keys and one colour each, in the given order."""
+def models_from_labels(labels: Sequence[str], titles: Sequence[str] | None = None) -> list[Model]:
+    """Models with unique entity keys and one colour each, in the given order (titles default to labels)."""
     out: list[Model] = []
     used: set[str] = set()
     for i, label in enumerate(labels):
@@ -202,5 +208,41 @@ def models_from_labels(labels: Sequence[str]) -> list[Model]:
         while key in used:
             key += "_"
         used.add(key)
-        out.append(Model(label, key, MODEL_COLORS[i % len(MODEL_COLORS)]))
+        title = titles[i] if titles is not None else label
+        out.append(Model(label, key, MODEL_COLORS[i % len(MODEL_COLORS)], title))
     return out
+
+
+def models_from_runs(selected: Sequence[tuple[str, Run]]) -> list[Model]:
+    """The models of `select_runs`' (label, run) pairs, titled as the report's tables name them."""
+    return models_from_labels([label for label, _ in selected], table_labels(selected))
+
+
+# --- table labels -----------------------------------------------------------------------------------
+
+
+def manifest_label(run: Run, cfg: Mapping[str, Any]) -> str | None:
+    """The row label of `run` in its sweep's manifest (`<sweep>/sweep-<profile>.json`), if it has one."""
+    manifest = run.path.parent / f"sweep-{cfg.get('profile')}.json"
+    if not manifest.is_file():
+        return None
+    for row in read_json(manifest).get("rows", []):
+        if run.path.name in (row.get("run_id"), Path(str(row.get("path", ""))).name):
+            return str(row["label"])
+    return None
+
+
+def table_labels(selected: Sequence[tuple[str, Run]]) -> list[str]:
+    """What the report's tables call each run: the manifest's row label, else the report's own label
+    from the config. Runs the tables would name alike (two variants outside any manifest) get their
+    view label's distinguishing part added, so that no two columns read the same."""
+    from luseg.report.collect import fallback_label
+
+    cfgs = [run.read_config() for _, run in selected]
+    titles = [manifest_label(run, c) or fallback_label(c) for (_, run), c in zip(selected, cfgs)]
+    shared = {t for t in titles if titles.count(t) > 1}
+    for i, ((label, _), cfg) in enumerate(zip(selected, cfgs)):
+        base = imported_label(cfg) or model_label(cfg)
+        if titles[i] in shared and label.startswith(f"{base}-"):
+            titles[i] = f"{titles[i]} ({label[len(base) + 1 :]})"
+    return titles
