@@ -1,27 +1,27 @@
-"""CLFT, Camera-LiDAR Fusion Transformer (Gu et al., IEEE T-IV 2024) as a registered model `clft` (spec baselines.md §3).
+"""CLFT, Camera-LiDAR Fusion Transformer (Gu et al., IEEE T-IV 2024) as a registered model `clft`.
 
-Data flow, *CLFT-as-described* (spec §3.3, §3.12): one shared ViT (`luseg.nn.vit`, patch 16) runs on a 2B
+Data flow, *CLFT-as-described*: one shared ViT (`luseg.nn.vit`, patch 16) runs on a 2B
 batch of the RGB image and a 3-channel depth image → four hooked token maps per modality (blocks 2/5/8/11
 for 12-block ViTs, 5/11/17/23 for ViT-L) → per modality and stage a Reassemble (Read: patch tokens ‖ cls →
 Linear 2D→D → GELU; reshape to the h×w grid; conv1×1 D→256; resample ×4 (ConvT 4/4), ×2 (ConvT 2/2), ×1,
 ×½ (conv 2/2)) → four Fusion blocks, deepest first: S = RCU_rgb(R) + RCU_xyz(X) + previous; RCU_2(S);
 bilinear ×2 (align_corners True) → head conv3×3 256→128, bilinear ×2, conv3×3 128→32, ReLU, conv1×1 32→K.
-Loss: class-weighted cross-entropy (weighted mean over pixels), ignore_index 255 (spec §3.8, §3.12).
+Loss: class-weighted cross-entropy (weighted mean over pixels), ignore_index 255.
 
 Depth as 3 channels (`depth_input`):
 - `replicate`: the dataset's normalised depth copied into 3 channels;
 - `xyz`: X = (u − cx)·d/fx, Y = (v − cy)·d/fy, Z = d per pixel (CLFT's lateral / vertical / depth order,
   camera-style right/down signs), intrinsics `fx, fy, cx, cy` given for an image of `intrinsics_size`
-  (default: the LunarSeg LESS camera fx = fy = 320, cx = 320, cy = 240 at 480×640, spec luseg.md §8) and
+  (default: the LunarSeg LESS camera fx = fy = 320, cx = 320, cy = 240 at 480×640) and
   scaled to the input size. XYZ is only geometric with metric depth: use it with `data.depth_mode: metric`
   (d = metres / max_range_m, so XYZ is in units of max_range_m). With `max` the normalised depth is used
   as z, each image at its own unknown scale.
-Each channel is then standardised with `depth_mean` / `depth_std` (spec §3.12: train-set statistics over
+Each channel is then standardised with `depth_mean` / `depth_std` (train-set statistics over
 valid pixels; defaults in DEPTH_NORMS, the xyz ones measured on LunarSeg-sim) and pixels without depth
 (d ≤ 0) are set to 0 after standardisation (CLFT's convention). RGB is standardised with 0.5 / 0.5 (`rgb_norm: half`, matching the augreg ViT weights) or
 ImageNet mean/std (`imagenet`); never CLFT's std = mean.
 
-What the public code (Claud1234/CLFT, spec §3.1–3.3) does differently:
+What the public code (Claud1234/CLFT) does differently:
 - it encodes ONLY the LiDAR tensor: the RGB image is accepted and never used, and the "RGB" and "XYZ"
   decoder branches both read the same LiDAR tokens (GitHub issue #3). `as_coded: true` reproduces that
   (the ViT runs on the depth tensor only); the default follows the paper;
@@ -33,7 +33,7 @@ What the public code (Claud1234/CLFT, spec §3.1–3.3) does differently:
 - the full timm forward runs (final norm, 1000-class head) and its logits are discarded; here those
   never-trained parameters are not built;
 - 4 logits on Waymo (one for "ignore", weight 0); here K = 3 and ignore_index 255;
-- LiDAR projections are sparse and 3×3 max-dilated; dense depth is used as is (no dilation, spec §3.12);
+- LiDAR projections are sparse and 3×3 max-dilated; dense depth is used as is (no dilation);
 - the in-place ReLU quirk of the RCU is kept: RCU(x) = conv2(ReLU(conv1(ReLU(x)))) + ReLU(x).
 Non-paper sizes for CPU/CI: `variant: tiny`, `vit_depth` < 12 (first blocks only, hooks at quarters),
 `resample_dim` R < 256 (the head's 128/32 channels become R/2 and R/8).
@@ -93,7 +93,7 @@ class Read(nn.Module):
 
 
 class Resample(nn.Module):
-    """conv1×1 D→R at the token grid, then the stage's resampling (spec §3.5)."""
+    """conv1×1 D→R at the token grid, then the stage's resampling."""
 
     def __init__(self, dim: int, out: int, scale: int) -> None:
         super().__init__()
@@ -124,7 +124,7 @@ class Reassemble(nn.Module):
 
 
 class ResidualConvUnit(nn.Module):
-    """ReLU, conv3×3, ReLU, conv3×3, + ReLU(x) (the reference's in-place first ReLU, spec §3.6)."""
+    """ReLU, conv3×3, ReLU, conv3×3, + ReLU(x) (the reference's in-place first ReLU)."""
 
     def __init__(self, ch: int) -> None:
         super().__init__()
@@ -148,7 +148,7 @@ class Fusion(nn.Module):
     def forward(
         self, rgb: Tensor | None, xyz: Tensor | None, prev: Tensor | None, size: Sequence[int]
     ) -> Tensor:
-        # A single-modality mode's missing term is exactly 0 and its RCU is not run (spec §3.6).
+        # A single-modality mode's missing term is exactly 0 and its RCU is not run.
         terms = [self.res_conv_rgb(rgb)] if rgb is not None else []
         terms += [self.res_conv_xyz(xyz)] if xyz is not None else []
         terms += [prev] if prev is not None else []
@@ -159,7 +159,7 @@ class Fusion(nn.Module):
 
 
 class HeadSeg(nn.Module):
-    """conv3×3 R→R/2 → bilinear up to the input → conv3×3 R/2→R/8 → ReLU → conv1×1 R/8→K (spec §3.7).
+    """conv3×3 R→R/2 → bilinear up to the input → conv3×3 R/2→R/8 → ReLU → conv1×1 R/8→K.
 
     At the reference R = 256 these are CLFT's fixed 128 and 32 channels; a smaller (non-paper) R scales
     them with it, so the full-resolution convs of CPU/CI variants stay cheap.
@@ -194,7 +194,7 @@ REFERENCE = ReferenceCheckpoint(
 
 @register_model("clft", label="CLFT", order=20, reference=REFERENCE)
 class CLFT(nn.Module):
-    """CLFT-{tiny,small,base,large}; the paper's CLFT-Base is `variant: base` (spec §3.2)."""
+    """CLFT-{tiny,small,base,large}; the paper's CLFT-Base is `variant: base`."""
 
     def __init__(
         self,
@@ -220,7 +220,7 @@ class CLFT(nn.Module):
         lovasz_weight: float = 0.0,
     ) -> None:
         super().__init__()
-        self.lovasz_weight = float(lovasz_weight)  # project switch (issue 11): + Lovász on the logits
+        self.lovasz_weight = float(lovasz_weight)  # project switch: + Lovász on the logits
         if depth_input not in DEPTH_NORMS:
             raise LusegError(f"clft: depth_input must be one of {list(DEPTH_NORMS)} (got {depth_input!r})")
         if rgb_norm not in RGB_NORMS:
@@ -286,7 +286,7 @@ class CLFT(nn.Module):
         return [t[:b] for t in tokens], [t[b:] for t in tokens], grid
 
     def intermediates(self, batch: Mapping[str, Tensor]) -> dict[str, list[Tensor | None] | Tensor]:
-        """Every stage of spec §3.7's walk-through: hooked tokens, reassembled maps, fusion outputs, logits."""
+        """Every stage of the forward pass: hooked tokens, reassembled maps, fusion outputs, logits."""
         rgb, depth = batch["rgb"], batch["depth"]
         h, w = rgb.shape[-2:]
         if h % PATCH or w % PATCH:

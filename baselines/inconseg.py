@@ -1,13 +1,13 @@
-"""InconSeg (lab-sun/InconSeg, RA-L 2023) registered as `inconseg` (spec baselines.md §1).
+"""InconSeg (lab-sun/InconSeg, RA-L 2023) registered as `inconseg`.
 
 Two ResNet encoders (RGB; depth with a 1-channel stem = channel mean of the RGB stem), two five-stage
 decoders of InconSeg up-blocks with additive skips, and depth→RGB fusion in the decoder: plain addition
 after stages 5 and 4 (1/16, 1/8; reference FusionV1) and Residual-Guided Fusion (RGF, reference
 FusionV10) after stages 3, 2 and 1 (1/4, 1/2, full resolution).
 
-Outputs (baselines.md §1.5, the reference's eight tensors in order): `logits_depth` (depth decoder),
+Outputs (the reference's eight tensors in order): `logits_depth` (depth decoder),
 `logits` (the final RGF_1 fused map — the one the reference evaluates), `pre1`, `res1` (full
-resolution), `pre2`, `res2` (1/2), `pre3`, `res3` (1/4). Loss (§1.6): CE(depth) + CE(final) +
+resolution), `pre2`, `res2` (1/2), `pre3`, `res3` (1/4). Loss (as the reference): CE(depth) + CE(final) +
 Σₙ [CE(preₙ, yₙ) + CE(resₙ, mₙ)], all weights 1, yₙ the nearest-downsampled label (top-left pixel of
 each cell) and mₙ = `residual_target(preₙ, yₙ)`.
 
@@ -17,17 +17,17 @@ conv3×3 64→128; the depth stream never sees RGB; RGF exactly as specified (di
 pre-segmentation and complement convs, residual 3×3 with identity, 1×1 feedback, 1×1 fusion over
 [r, r⊙fb, fb]; identities when C = K; no BN or activation inside); the loss terms and their weights;
 the residual target from the detached argmax; the non-negative per-branch logits (BN+ReLU'd last
-up-block). Per-module counts at ResNet-152 / K = 3 match §1.3–1.4 (tests/test_inconseg.py).
+up-block). Per-module counts at ResNet-152 / K = 3 match the reference's (tests/test_inconseg.py).
 
 Deviations:
-- ignore index 255 in every CE term (§1.10; the reference has none); since argmax ∈ {0..K−1} never
+- ignore index 255 in every CE term (the reference has none); since argmax ∈ {0..K−1} never
   equals 255, the residual target keeps 255 wherever the label does;
 - `logits_bn_relu=False` (a switch, default True = reference) drops the BN+ReLU of both decoders'
   last up-block;
 - `encoder_depth` other than 152 uses the same rules with the encoder's widths (decoder stage k outputs
   the width of skip k; the stem skip conv is 64→128 at every depth);
-- internal names of the RGF convs (`pre_conv`, `comp_conv`, `res_conv`, `feedback`, `fuse`) are not
-  given by the spec and are this project's; the top-level names follow the reference lineage
+- internal names of the RGF convs (`pre_conv`, `comp_conv`, `res_conv`, `feedback`, `fuse`) are
+  this project's; the top-level names follow the reference lineage
   (`encoder_rgb_*`, `encoder_depth_*`, `deconv*_rgb|depth`, `skip_tranform_*`, `fusion3/2/1`).
 """
 
@@ -52,20 +52,20 @@ OUTPUT_NAMES = ("logits_depth", "logits", "pre1", "res1", "pre2", "res2", "pre3"
 
 
 def residual_target(pre_logits: Tensor, labels: Tensor) -> Tensor:
-    """RGF residual target m (baselines.md §1.6): the label where the branch's own argmax is wrong, 0 where
+    """RGF residual target m: the label where the branch's own argmax is wrong, 0 where
     it is right. Built from the detached logits (no gradient). Ignored pixels (255) stay 255, because an
-    argmax in 0..K−1 never equals 255 (§1.10)."""
+    argmax in 0..K−1 never equals 255."""
     pred = pre_logits.detach().argmax(dim=1)
     return torch.where(pred != labels, labels, torch.zeros_like(labels))
 
 
 def downsample_labels(labels: Tensor, factor: int) -> Tensor:
-    """PyTorch "nearest" downsampling by an integer factor: the top-left pixel of each cell (§1.6)."""
+    """PyTorch "nearest" downsampling by an integer factor: the top-left pixel of each cell (as the reference)."""
     return labels[:, ::factor, ::factor]
 
 
 class ResidualGuidedFusion(nn.Module):
-    """Reference FusionV10 (baselines.md §1.4) on C channels for K classes; returns (pre, res, fused)."""
+    """Reference FusionV10 on C channels for K classes; returns (pre, res, fused)."""
 
     def __init__(self, channels: int, num_classes: int) -> None:
         super().__init__()
@@ -115,7 +115,7 @@ REFERENCE = ReferenceCheckpoint(
 
 @register_model("inconseg", label="InconSeg", order=30, reference=REFERENCE)
 class InconSeg(nn.Module):
-    """Two encoders, two decoders, depth→RGB fusion in the decoder (baselines.md §1)."""
+    """Two encoders, two decoders, depth→RGB fusion in the decoder."""
 
     def __init__(
         self,
@@ -131,7 +131,7 @@ class InconSeg(nn.Module):
         class_weights: list[float] | None = None,
     ) -> None:
         super().__init__()
-        # Project switches (issue 11; defaults = reference): the stem skip / stage-2 width (128 at every
+        # Project switches (defaults = reference): the stem skip / stage-2 width (128 at every
         # depth in the reference), a ResNet width multiplier (encoder_width < 1: no pretrained file), ICNR init of the stride-2 transposed convs, and a Lovász term and class
         # weights on the final map's CE (the reference's plain CE lets rare rocks vanish).
         stem = stem_skip_width or STEM_SKIP_WIDTH

@@ -1,12 +1,12 @@
-"""PotCrackSeg (lab-sun/PotCrackSeg, IEEE T-IV 2024) as a registered model `potcrackseg` (spec baselines.md §2).
+"""PotCrackSeg (lab-sun/PotCrackSeg, IEEE T-IV 2024) as a registered model `potcrackseg`.
 
-Data flow (spec §2.1–2.4): two independent SegFormer MiT encoders (`luseg.nn.mit`; RGB, and depth
+Data flow: two independent SegFormer MiT encoders (`luseg.nn.mit`; RGB, and depth
 replicated to 3 channels) → per modality an All-MLP head (per-stage Linear C_i→E, upsample to 1/4,
 concat [4,3,2,1], conv1×1 4E→E + BN + ReLU + Dropout2d(0.1), conv1×1 E→K = P_X; E = 512) → fusion trunk
 (per-stage sums rgb_i + depth_i of the upsampled embeddings, concat, conv1×1 4E→E + BN + ReLU = F) →
 dual complementary module DRC (per modality M_X = conv1×1 E→K (F); Comp_X = M_X + ReLU(BN(conv3×3 M_X));
 Fus_X = conv1×1 2K→K [P_X, Comp_X]) → Fus_rgb, Fus_depth upsampled to the input → voting conv3×3 2K→K = Final.
-Loss (spec §2.5): 0.5 · [CE(P_rgb, y4) + CE(Comp_rgb, m_rgb) + CE(P_depth, y4) + CE(Comp_depth, m_depth)]
+Loss (as the reference): 0.5 · [CE(P_rgb, y4) + CE(Comp_rgb, m_rgb) + CE(P_depth, y4) + CE(Comp_depth, m_depth)]
 + CE(Final, y), y4 the nearest-downsampled label, m_X = `complement_target(P_X, y4)`.
 
 Faithful to the reference code:
@@ -20,7 +20,7 @@ Faithful to the reference code:
   dataset normalises it (the reference: per-image max), replicated to 3 channels inside the model;
 - the CE terms on Fus_rgb↑ / Fus_depth↑ are commented out in the code and absent here; no class weights.
 
-Deviations (spec §2.9 adaptation, or named switches):
+Deviations (adaptations to the lunar data, or named switches):
 - K = 3 lunar classes and ignore_index 255 on every CE term (the reference uses none); 255 propagates
   through the nearest downsampling, so complement targets are 255 at ignored pixels;
 - the two encoder streams are two `MixTransformer` modules (`encoder_rgb`, `encoder_depth`) instead of one
@@ -53,7 +53,7 @@ OUTPUT_KEYS = ("p_rgb", "comp_rgb", "fus_rgb", "p_depth", "comp_depth", "fus_dep
 
 
 def complement_target(pred_logits: Tensor, label: Tensor) -> Tensor:
-    """m_X of spec §2.5: the label where the branch's own argmax is wrong, 0 (background) where it is right.
+    """m_X of the loss: the label where the branch's own argmax is wrong, 0 (background) where it is right.
 
     `pred_logits` [B,K,h,w], `label` [B,h,w] at the same size. No gradient flows (argmax). Ignored pixels
     (255) never equal an argmax, so they stay 255 and drop out of the CE.
@@ -70,7 +70,7 @@ def downsample_label(label: Tensor, size: Sequence[int]) -> Tensor:
 
 
 def potcrackseg_drop_path_rates(depths: Sequence[int], rate: float, stream: str) -> list[list[float]]:
-    """The reference's rates (spec §2.1): linear 0…rate, but stage 2 constant at index cur (RGB) / cur+1 (depth)."""
+    """The reference's rates: linear 0…rate, but stage 2 constant at index cur (RGB) / cur+1 (depth)."""
     flat = [r for stage in linear_drop_path_rates(depths, rate) for r in stage]
     rates = linear_drop_path_rates(depths, rate)
     cur = depths[0] + (1 if stream == "depth" else 0)
@@ -83,7 +83,7 @@ def _conv_bn_relu(cin: int, cout: int, eps: float, momentum: float) -> nn.Sequen
 
 
 class MLPHead(nn.Module):
-    """One modality's SegFormer All-MLP head (spec §2.2 steps 1–4); also exposes the upsampled embeddings."""
+    """One modality's SegFormer All-MLP head; also exposes the upsampled embeddings."""
 
     def __init__(
         self, dims: Sequence[int], embed_dim: int, num_classes: int, dropout: float, eps: float, mom: float
@@ -114,7 +114,7 @@ class MLPHead(nn.Module):
 
 
 class ComplementBranch(nn.Module):
-    """One half of DRC (spec §2.3): M = conv1×1(F); Comp = M + ReLU(BN(conv3×3 M)); Fus = conv1×1 [P, Comp]."""
+    """One half of DRC: M = conv1×1(F); Comp = M + ReLU(BN(conv3×3 M)); Fus = conv1×1 [P, Comp]."""
 
     def __init__(self, embed_dim: int, num_classes: int, eps: float, mom: float) -> None:
         super().__init__()
@@ -132,7 +132,7 @@ class ComplementBranch(nn.Module):
 
 
 class DRC(nn.Module):
-    """Dual semantic-feature complementary module: one ComplementBranch per modality (spec §2.3)."""
+    """Dual semantic-feature complementary module: one ComplementBranch per modality."""
 
     def __init__(self, embed_dim: int, num_classes: int, eps: float, mom: float) -> None:
         super().__init__()
@@ -146,7 +146,7 @@ class DRC(nn.Module):
 
 
 class DecoderHead(nn.Module):
-    """Both MLP heads, the fusion trunk and DRC — the reference's decoder head (spec §2.7: 4,209,386 at K=3)."""
+    """Both MLP heads, the fusion trunk and DRC — the reference's decoder head (4,209,386 parameters at K=3)."""
 
     def __init__(
         self, dims: Sequence[int], embed_dim: int, num_classes: int, dropout: float, eps: float, mom: float
@@ -341,7 +341,7 @@ class PotCrackSeg(nn.Module):
         class_weights: Sequence[float] | None = None,
     ) -> None:
         super().__init__()
-        # Project switches (issue 11; defaults = reference): a Lovász term and class weights on the
+        # Project switches (defaults = reference): a Lovász term and class weights on the
         # main CE term (plain CE lets the rare rock class vanish on a short budget).
         if class_weights is not None and len(class_weights) != num_classes:
             raise LusegError(f"potcrackseg: class_weights needs {num_classes} values, got {class_weights}")
@@ -355,7 +355,7 @@ class PotCrackSeg(nn.Module):
         )
         dims = self.encoder_rgb.embed_dims
         self.decode_head = DecoderHead(dims, embed_dim, num_classes, dropout, bn_eps, bn_momentum)
-        self.vote = nn.Conv2d(2 * num_classes, num_classes, 3, padding=1)  # PyTorch default init (spec §2.3)
+        self.vote = nn.Conv2d(2 * num_classes, num_classes, 3, padding=1)  # PyTorch default init (reference)
         self.aux_weight = float(aux_weight)
         self.rgb_norm = rgb_norm
         self.register_buffer("rgb_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
@@ -388,7 +388,7 @@ class PotCrackSeg(nn.Module):
         return out
 
     def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
-        """Spec §2.5 with ignore_index 255: total = aux_weight · (four 1/4-scale terms) + CE(Final, y)."""
+        """The reference loss with ignore_index 255: total = aux_weight · (four 1/4-scale terms) + CE(Final, y)."""
         label = batch["label"]
         y4 = downsample_label(label, outputs["p_rgb"].shape[-2:])
         main = segmentation_loss(

@@ -1,6 +1,6 @@
 """`luseg data import-npo-samples SRC DST`: the public NPO sample visualisations -> the NPO layout.
 
-Spec: baselines.md §4.5 (the lab-sun/InconSeg `samples/` frames), DESIGN §3.1 (NPO layout). SRC holds
+SRC holds the lab-sun/InconSeg `samples/` frames (NPO layout: luseg.data.npo):
     left/left<id>.png     RGB photo                       -> DST/left/left<id>.png, copied byte for byte
     label/label<id>.png   colour-coded labels (RGB)       -> DST/labels/label<id>.png, uint8 {0,1,2}
     depth/depth<id>.png   jet-coloured depth (RGB)        -> DST/depth/depth<id>.png, uint16 relative depth
@@ -40,7 +40,7 @@ from luseg.atomic import atomic_write
 from luseg.data.files import read_bytes, read_png, read_rgb
 from luseg.errors import DatasetError, LusegError
 
-# RGB colour -> class index (baselines.md §4.5).
+# RGB colour -> class index (the samples' palette).
 LABEL_PALETTE: dict[tuple[int, int, int], int] = {(0, 0, 0): 0, (192, 64, 0): 1, (64, 0, 128): 2}
 NO_DEPTH_RGB = (0, 0, 131)
 JET_NODES = np.array(

@@ -1,4 +1,4 @@
-"""`luseg data preview ROOT --out sheet.png`: a contact sheet of a LunarSeg-layout dataset (issue 3).
+"""`luseg data preview ROOT --out sheet.png`: a contact sheet of a LunarSeg-layout dataset.
 
 One row per frame, a few frames per scene family: RGB | colourised planar depth (log scale, sky black) | RGB
 with the label overlaid in the paper's palette (luseg.CLASS_COLORS), the family written beside each group.

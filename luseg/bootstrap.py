@@ -1,4 +1,4 @@
-"""How sure a table's mIoU is: percentile bootstrap intervals over test terrains (DESIGN §3.8).
+"""How sure a table's mIoU is: percentile bootstrap intervals over test terrains.
 
 Frames of one simulated trajectory (one terrain) are strongly correlated, so images are not independent
 samples: `group_sums` first sums the per-image confusion matrices of each terrain (`terrain_of` reads the

@@ -1,6 +1,6 @@
 """Experiment configs: YAML files under `experiments/`, merged into one resolved dict per run.
 
-Resolution order (later wins), DESIGN §3.7:
+Resolution order (later wins):
   1. `experiments/models/<model>.yaml` — its `model:` section (the registry config) and defaults; a
      variant's YAML may start with `extends: <model>` and give only what differs (one level);
   2. the recipe the model YAML names under `recipes: {<recipe>: <file>}` (optimizer, schedule, epochs,

@@ -1,4 +1,4 @@
-"""The config schema: which keys a resolved config may hold, and what each accepts (DESIGN §3.7).
+"""The config schema: which keys a resolved config may hold, and what each accepts.
 
 `RULES` maps every dotted key outside `model.` that the trainer, evaluator, data readers and tools read
 to what it accepts. A `model.` key is known when the registered builder of `model.name` takes it as a

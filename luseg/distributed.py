@@ -1,4 +1,4 @@
-"""Single-node and multi-node data parallelism through torchrun (tooling spec §6.1).
+"""Single-node and multi-node data parallelism through torchrun.
 
 `torchrun --standalone --nproc-per-node N -m luseg.cli train …` sets RANK / LOCAL_RANK / WORLD_SIZE; then
 `setup()` joins the process group (NCCL on CUDA, gloo on CPU). Without RANK everything here is a no-op

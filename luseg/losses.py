@@ -1,10 +1,10 @@
-"""Training losses: Lovász-Softmax and the one-directional NT-Xent (DESIGN §3.3).
+"""Training losses: Lovász-Softmax and the one-directional NT-Xent.
 
 - ``lovasz_softmax``: Berman, Rannen Triki and Blaschko, "The Lovász-Softmax loss", CVPR 2018, with the
-  semantics of their reference code as summarised in specs/tooling.md §4.3 and specs/luseg.md §3, re-written
-  here without the reference defects listed there (string identity tests, the one-valid-pixel squeeze, a
+  semantics of their reference code, re-written here without its
+  defects (string identity tests, the one-valid-pixel squeeze, a
   hard-coded ignore label).
-- ``nt_xent``: the contrastive term of LuSeg Stage II (specs/luseg.md §2.3).
+- ``nt_xent``: the contrastive term of LuSeg Stage II.
 - ``cross_entropy``: the baselines' pixel cross-entropy, which is 0 rather than NaN on a batch with no
   labelled pixel (identical to ``F.cross_entropy`` whenever one pixel is labelled).
 """
@@ -83,7 +83,7 @@ def lovasz_softmax(
 ) -> torch.Tensor:
     """Multi-class Lovász-Softmax loss of probabilities ``probs`` [B, C, ...] against ``labels`` [B, ...].
 
-    Semantics (specs/tooling.md §4.3):
+    Semantics (those of the reference code):
     - ``probs`` are probabilities (softmax already applied); half-precision inputs are computed in float32;
     - pixels labelled ``ignore_index`` are removed before sorting; any other label outside 0..C-1 raises
       ValueError (the reference would count it as a pixel of no class);
@@ -133,7 +133,7 @@ def lovasz_softmax(
 
 
 def nt_xent(anchors: torch.Tensor, candidates: torch.Tensor, temperature: float = 0.5) -> torch.Tensor:
-    """One-directional InfoNCE over the batch with positives on the diagonal (specs/luseg.md §2.3).
+    """One-directional InfoNCE over the batch with positives on the diagonal.
 
     ``anchors`` and ``candidates`` are [N, D] (any [N, ...] is flattened from dim 1). Rows are L2-normalised
     (F.normalize, dim 1, eps 1e-12); logits = â·ĉᵀ / τ, minus each row's maximum; the loss is the
@@ -175,7 +175,7 @@ def segmentation_loss(
 ) -> dict[str, torch.Tensor]:
     """{"seg": lovasz_weight · Lovász + ce_weight · CE(class_weights), and each term that is on}.
 
-    The loss composition switch of every method (issue 11): LuSeg's reference is Lovász alone (1, 0),
+    The loss composition switch of every method: LuSeg's reference is Lovász alone (1, 0),
     the baselines' is plain CE (0, 1). Terms with weight 0 are not computed.
     """
     terms: dict[str, torch.Tensor] = {}

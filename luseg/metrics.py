@@ -1,4 +1,4 @@
-"""Segmentation metrics from confusion matrices (DESIGN §3.2, specs/luseg.md §5 and §11.5, specs/tooling.md §4.1).
+"""Segmentation metrics from confusion matrices.
 
 Everything here is computed from integer counts: one int64 C×C confusion matrix per split (rows = ground
 truth, columns = prediction), one per scene, and optionally one per image. Metrics are dataset-level
@@ -12,7 +12,7 @@ Label handling, decided once for every entry point:
   one; the reference's sklearn call would have dropped it silently).
 
 Averaging rules (``average=``), named in every table caption:
-- ``"nanmean"`` (DESIGN default): a NaN per-class value (zero denominator) is left out of the mean; a mean
+- ``"nanmean"`` (this project's default): a NaN per-class value (zero denominator) is left out of the mean; a mean
   over nothing is NaN.
 - ``"nan_to_zero"``: the lab-sun baselines' ``np.mean(np.nan_to_num(x))``: NaN counts as 0.
 Per-class values stay NaN under both rules; only the means differ.
@@ -139,7 +139,7 @@ def validated_matrix(matrix: Any, num_classes: int | None = None) -> np.ndarray:
 
 
 class ConfusionMatrix:
-    """Accumulates an int64 [C, C] confusion matrix (rows = ground truth, columns = prediction), DESIGN §3.2."""
+    """Accumulates an int64 [C, C] confusion matrix (rows = ground truth, columns = prediction)."""
 
     def __init__(self, num_classes: int = NUM_CLASSES, ignore_index: int | None = IGNORE_INDEX) -> None:
         if num_classes < 1:
@@ -186,7 +186,7 @@ class ConfusionMatrix:
         self._matrix[...] = 0
 
     def compute(self, average: str = "nanmean") -> dict[str, float]:
-        """Metrics of the accumulated counts (see ``compute_metrics``); DESIGN default ``nanmean``."""
+        """Metrics of the accumulated counts (see ``compute_metrics``); default ``nanmean``."""
         return compute_metrics(self._matrix, average=average)
 
     def __repr__(self) -> str:
@@ -206,11 +206,11 @@ def _ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
 
 
 def per_class_scores(matrix: Any) -> dict[str, np.ndarray]:
-    """Per-class float64 arrays ``acc`` (recall), ``precision``, ``iou``, ``f1`` (specs/luseg.md §5.2).
+    """Per-class float64 arrays ``acc`` (recall), ``precision``, ``iou``, ``f1``.
 
     ``matrix`` may be [C, C] or stacked [..., C, C]. A zero denominator gives NaN. F1 = 2TP/(2TP+FP+FN), so it
     is 0 (not NaN) when precision or recall is 0, and NaN only when the class is absent from both ground
-    truth and prediction (§11.5).
+    truth and prediction.
     """
     m = np.asarray(matrix, dtype=np.int64)
     tp = np.diagonal(m, axis1=-2, axis2=-1)
@@ -240,11 +240,11 @@ def _class_names(num_classes: int) -> tuple[str, ...]:
 def compute_metrics(
     matrix: Any, average: str = "nanmean", *, obstacle_classes: Sequence[int] | None = None
 ) -> dict[str, float]:
-    """The DESIGN §3.2 metric dict of one [C, C] confusion matrix.
+    """The metric dict of one [C, C] confusion matrix.
 
     Keys, in order: for each class name (background, negative, positive) ``acc_<c>`` (recall),
     ``precision_<c>``, ``iou_<c>``, ``f1_<c>``; then ``mAcc``, ``mIoU``, ``mF1`` over the obstacle classes
-    (default: every class but 0, i.e. negative and positive, the paper's convention, §5.3); ``mAcc_all``,
+    (default: every class but 0, i.e. negative and positive, the paper's convention); ``mAcc_all``,
     ``mIoU_all``, ``mF1_all`` over all classes; ``aAcc`` (pixel accuracy). Values are fractions in [0, 1]
     or NaN. ``average`` is ``"nanmean"`` or ``"nan_to_zero"`` (module docstring).
     """
@@ -269,13 +269,13 @@ def compute_metrics(
 
 
 def absent_classes(matrix: Any) -> list[int]:
-    """Class ids absent from both ground truth and prediction (NaN metrics, excluded from nanmean; §11.5)."""
+    """Class ids absent from both ground truth and prediction (NaN metrics, excluded from nanmean)."""
     m = validated_matrix(matrix)
     return [i for i in range(m.shape[0]) if m[i, :].sum() == 0 and m[:, i].sum() == 0]
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Split / scene / image accumulation and the counts file (DESIGN §3.6 eval/<split>_counts.npz)
+# Split / scene / image accumulation and the counts file (eval/<split>_counts.npz of a run)
 # ----------------------------------------------------------------------------------------------------------
 class SplitCounts:
     """Counts of one split: the total, one matrix per scene key, and optionally one matrix per image.

@@ -1,4 +1,4 @@
-"""The run store: one folder per training run, written atomically (DESIGN §3.6, tooling spec §5.3).
+"""The run store: one folder per training run, written atomically.
 
 ```
 <runs>/<sweep>/<run_id>/
@@ -173,7 +173,7 @@ def run_threads(path: str | Path) -> int | None:
 
 
 class Run:
-    """Paths and small readers/writers of one run folder (DESIGN §3.6)."""
+    """Paths and small readers/writers of one run folder (layout above)."""
 
     def __init__(self, path: str | Path) -> None:
         self.path = Path(path)

@@ -1,4 +1,4 @@
-"""`luseg bench` (luseg.benchmark.bench, issue 7 items 1 and 3): rows, cost columns, JSON file, CLI errors, parity route."""
+"""`luseg bench` (luseg.benchmark.bench): rows, cost columns, JSON file, CLI errors, parity route."""
 
 from __future__ import annotations
 

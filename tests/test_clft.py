@@ -1,4 +1,4 @@
-"""CLFT (baselines/clft.py; spec baselines.md §3): counts, depth input, shapes, code-vs-paper, loss, overfitting."""
+"""CLFT (baselines/clft.py): counts, depth input, shapes, code-vs-paper, loss, overfitting."""
 
 from __future__ import annotations
 
@@ -26,7 +26,7 @@ def _batch(b: int, h: int, w: int, seed: int = 0) -> dict:
 
 
 def test_paper_parameter_counts_per_module():
-    # Spec §3.10 (3 classes: head 332,035). The ViT count there includes timm's unused final norm and
+    # The paper model's counts (3 classes: head 332,035). Its ViT count includes timm's unused final norm and
     # 1000-class head, not built here: add them back to compare.
     with torch.device("meta"):
         base = CLFT(variant="base")
@@ -148,7 +148,7 @@ def test_weighted_loss_and_backward():
     keep = label != 255
     lab = label.clamp(max=2)
     nll = -logp.gather(1, lab[:, None])[:, 0]
-    expected = (nll * weights[lab] * keep).sum() / (weights[lab] * keep).sum()  # weighted mean (spec §3.8)
+    expected = (nll * weights[lab] * keep).sum() / (weights[lab] * keep).sum()  # weighted mean, as CLFT
     assert torch.allclose(terms["total"], expected, atol=1e-6)
     terms["total"].backward()
     grads = [p.grad for p in model.parameters()]

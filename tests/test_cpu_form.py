@@ -1,4 +1,4 @@
-"""The fast path's choice per CPU (luseg.inference.ort_form, issue 14 item 1): bf16 where native, ONNX
+"""The fast path's choice per CPU (luseg.inference.ort_form): bf16 where native, ONNX
 Runtime int8 where the CPU has VNNI but no native bf16, fp32 folding elsewhere — and the int8 form itself."""
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def test_parity_of_the_int8_form_calibrates_on_training_frames(form, tmp_path, c
     res = json.loads(out.read_text())
     assert res["precision"] == form and res["int8"]["calibration_frames"] == 3  # the train split
     assert res["images"] == 2 and 0.5 <= res["same_class"] <= 1.0
-    assert res["targets"] == {"same_class": 0.99, "miou_delta_points": 0.5}  # issue 14's int8 targets
+    assert res["targets"] == {"same_class": 0.99, "miou_delta_points": 0.5}  # the int8 targets
     assert res["int8"]["fp32_parts"] == ["gates", "stems"]  # the default
     if form == "int8_reference":  # the VNNI model: 8-bit weights whatever this CPU has, run unfused
         assert res["int8"]["reduce_range"] is False and res["int8"]["arithmetic"] == REFERENCE_ARITHMETIC

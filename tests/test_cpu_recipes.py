@@ -1,4 +1,4 @@
-"""The switches of the cpu recipes (issue 11): each one off reproduces the reference, each one on does what
+"""The switches of the cpu recipes: each one off reproduces the reference, each one on does what
 its docstring says; the profile's recipe, per-row sweep seeds and the terrain bootstrap of the tables."""
 
 from __future__ import annotations

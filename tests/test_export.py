@@ -1,4 +1,4 @@
-"""`luseg export RUN --format onnx` (luseg/interop/onnx_export.py; luseg/inference/onnx.py, onnx_int8.py; issue 14 item 2).
+"""`luseg export RUN --format onnx` (luseg/interop/onnx_export.py; luseg/inference/onnx.py, onnx_int8.py).
 
 Each model of the main table, at a small size with every weight and BN statistic randomised, is saved
 as a run folder over a toy LunarSeg dataset; the export must run in ONNX Runtime and give eager's
@@ -159,7 +159,7 @@ def test_int8_export_is_calibrated_agrees_and_is_timed(toy, tmp_path, capsys):
     assert any(t.data_type == onnx.TensorProto.INT8 for t in graph.initializer)
     int8 = record["validation"]["int8"]
     assert int8["miou_eager"] >= 0.9  # the reference finds the obstacles: agreement is not all-background
-    # Issue 14's goal holds on this well-fitted network (measured: 100 % of pixels, max |Δlogit| 0.5 of 19).
+    # The int8 goal (>= 99 % same argmax, |ΔmIoU| <= 0.5 points) holds on this well-fitted network (measured: 100 % of pixels, max |Δlogit| 0.5 of 19).
     assert int8["argmax_agreement"] >= 0.99 and abs(int8["miou_delta_points"]) <= 0.5 and int8["meets_goal"]
     assert 0 < int8["max_abs_diff"] < 0.1 * int8["max_abs_logit"]  # quantized (not fp32), but close
     assert record["validation"]["fp32"]["argmax_agreement"] >= 0.999

@@ -1,4 +1,4 @@
-"""The fast inference path (luseg.inference.fast / fold / trace, issue 7 item 2): BatchNorm folding,
+"""The fast inference path (luseg.inference.fast / fold / trace): BatchNorm folding,
 dtype/format, graphs, parity (luseg.benchmark.parity)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""GPU readiness that a CPU can check (issue 14 item 5): `experiments/gpu_bench.sh` runs the bench path end
+"""GPU readiness that a CPU can check: `experiments/gpu_bench.sh` runs the bench path end
 to end (on the CPU here, with DEVICE=cpu) and refuses in one line when no GPU is visible."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""InconSeg baseline (spec baselines.md §1): residual target, every intermediate shape, per-module counts,
+"""InconSeg baseline (baselines/inconseg.py): residual target, every intermediate shape, per-module counts,
 compute, the loss, and a tiny overfit."""
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ def test_downsample_labels_takes_the_top_left_of_each_cell():
 
 
 def capture_shapes(h: int, w: int) -> tuple[dict, dict]:
-    """ResNet-152 InconSeg on the meta device: output shapes and every module output listed in §1.1-1.4."""
+    """ResNet-152 InconSeg on the meta device: output shapes and every module output of the reference."""
     with torch.device("meta"):
         model = build_model({"name": "inconseg"}).eval()
         b = {"rgb": torch.zeros(1, 3, h, w), "depth": torch.zeros(1, 1, h, w)}
@@ -83,14 +83,14 @@ def test_every_intermediate_shape(h, w):
         "res3": quarter,
     }
     for m in ("rgb", "depth"):
-        # encoder taps s1..s5 (§1.1): 64@1/2 (stem, before max-pool), 256@1/4, 512@1/8, 1024@1/16, 2048@1/32
+        # encoder taps s1..s5: 64@1/2 (stem, before max-pool), 256@1/4, 512@1/8, 1024@1/16, 2048@1/32
         assert shapes[f"encoder_{m}_relu"] == (1, 64, h // 2, w // 2)
         for i, (c, f) in enumerate([(256, 4), (512, 8), (1024, 16), (2048, 32)], start=1):
             assert shapes[f"encoder_{m}_layer{i}"] == (1, c, h // f, w // f)
-        # decoder stages (§1.3): D5 1024@1/16, D4 512@1/8, D3 256@1/4, D2 128@1/2, D1 K@1
+        # decoder stages: D5 1024@1/16, D4 512@1/8, D3 256@1/4, D2 128@1/2, D1 K@1
         for i, (c, f) in {5: (1024, 16), 4: (512, 8), 3: (256, 4), 2: (128, 2), 1: (k, 1)}.items():
             assert shapes[f"deconv{i}_{m}"] == (1, c, h // f, w // f)
-    # RGF returns (pre, res, fused) (§1.4)
+    # RGF returns (pre, res, fused)
     assert shapes["fusion3"] == (quarter, quarter, (1, 256, h // 4, w // 4))
     assert shapes["fusion2"] == (half, half, (1, 128, h // 2, w // 2))
     assert shapes["fusion1"] == (full, full, full)
@@ -104,21 +104,21 @@ def test_per_module_counts_and_compute_at_resnet152():
         m: sum(params(c) for n, c in model.named_children() if n.startswith(f"encoder_{m}_"))
         for m in ("rgb", "depth")
     }
-    assert enc == {"rgb": 58_143_808, "depth": 58_137_536}  # §1.1
+    assert enc == {"rgb": 58_143_808, "depth": 58_137_536}  # the reference's counts
     for m in ("rgb", "depth"):
         counts = [params(getattr(model, f"deconv{i}_{m}")) for i in (5, 4, 3, 2, 1)]
-        assert counts == [45_105_664, 11_280_640, 2_822_272, 706_624, 161_446]  # §1.3
+        assert counts == [45_105_664, 11_280_640, 2_822_272, 706_624, 161_446]  # the reference's counts
         assert params(getattr(model, f"skip_tranform_{m}")) == 73_856
     assert [params(model.fusion3), params(model.fusion2), params(model.fusion1)] == [
         199_514,
         50_650,
         114,
-    ]  # §1.4
+    ]  # the reference's counts
     counter = FlopCounterMode(display=False)
     model.eval()
     with counter, torch.no_grad():
         model(b)
-    assert round(counter.get_total_flops() / 1e9, 1) == 277.7  # §1.8: 277.7 GFLOPs at 1×4×288×512
+    assert round(counter.get_total_flops() / 1e9, 1) == 277.7  # the reference: 277.7 GFLOPs at 1×4×288×512
 
 
 def small_batch(seed: int = 0) -> dict[str, torch.Tensor]:
@@ -143,7 +143,7 @@ def test_loss_terms_and_backward(depth):
     losses = model.loss(out, b)
     terms = ["ce_depth", "ce_final", "ce_pre1", "ce_res1", "ce_pre2", "ce_res2", "ce_pre3", "ce_res3"]
     assert list(losses) == ["total", *terms]
-    torch.testing.assert_close(losses["total"], sum(losses[t] for t in terms))  # all weights 1 (§1.6)
+    torch.testing.assert_close(losses["total"], sum(losses[t] for t in terms))  # all weights 1 (reference)
     assert all(torch.isfinite(v) for v in losses.values())
     # the residual term is the CE against the target built from pre1's own argmax
     y = b["label"]

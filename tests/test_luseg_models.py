@@ -1,4 +1,4 @@
-"""The LuSeg networks (spec luseg.md §1-3, §11): structure at ResNet-152, small-size training behaviour,
+"""The LuSeg networks (luseg/models/luseg.py): structure at ResNet-152, small-size training behaviour,
 the contrastive partner switch, the frozen teacher, and a tiny overfit."""
 
 from __future__ import annotations
@@ -12,10 +12,10 @@ from luseg.errors import LusegError
 from luseg.models import build_model
 from luseg.nn.blocks import UpBlock
 
-# spec luseg.md §1.3 / §1.8
+# parameter counts of the reference networks at ResNet-152
 UPBLOCKS = {5: 45_105_664, 4: 11_280_640, 3: 2_822_272, 2: 706_624, 1: 161_446}
 RGB_ENCODER, DEPTH_ENCODER, SKIP_CONV = 58_143_808, 58_137_536, 73_856
-RELEASED_KEYS = 2346  # keys of LunarSeg_final.pth (spec §1.8)
+RELEASED_KEYS = 2346  # keys of the released LunarSeg_final.pth
 SPEC_PREFIXES = {
     *(
         f"encoder_{m}_{p}"
@@ -89,7 +89,7 @@ def test_stage1_and_depth_structures_at_resnet152():
         depth = build_model({"name": "luseg_depth"})
     assert by_prefix(rgb, "encoder_rgb_") == RGB_ENCODER and by_prefix(rgb, "encoder_depth") == 0
     assert by_prefix(depth, "encoder_depth_") == DEPTH_ENCODER and by_prefix(depth, "encoder_rgb") == 0
-    assert params(rgb.decoder_cat1) == 2048 * 1024 * 9 + 1024  # concat[D5, S4_rgb] → 1024 (§1.5)
+    assert params(rgb.decoder_cat1) == 2048 * 1024 * 9 + 1024  # concat[D5, S4_rgb] → 1024
     assert params(rgb.decoder_cat4) == 256 * 128 * 9 + 128
     for stage, count in UPBLOCKS.items():
         assert params(getattr(rgb, f"deconv{stage}_rgb")) == count
@@ -119,9 +119,9 @@ def gmacs(name: str, h: int, w: int, training: bool = False, **kw) -> tuple[floa
 )
 def test_compute_matches_the_spec(name, h, w, spec):
     macs, shapes = gmacs(name, h, w)
-    assert round(macs, 1) == spec  # spec luseg.md §1.8 (conv/deconv/linear MACs)
+    assert round(macs, 1) == spec  # the reference's GMACs (conv/deconv/linear MACs)
     assert shapes["logits"] == (1, 3, h, w)
-    assert shapes["feat_rgb"] == (1, 2048 * (h // 32) * (w // 32))  # 614,400 at 480×640 (§1.2)
+    assert shapes["feat_rgb"] == (1, 2048 * (h // 32) * (w // 32))  # 614,400 at 480×640
 
 
 # --- behaviour at small sizes --------------------------------------------------------------------------
@@ -147,14 +147,14 @@ def test_forward_loss_backward(name, depth, teacher18, tmp_path):
     b = batch(h=64, w=96)
     out = model(b)
     assert out["logits"].shape == (2, 3, 64, 96)
-    assert out["logits"].min() >= 0  # reference head: BN + ReLU (§1.4)
+    assert out["logits"].min() >= 0  # reference head: BN + ReLU
     losses = model.loss(out, b)
     assert set(losses) == ({"total", "lovasz", "contrastive"} if name == "luseg" else {"total", "lovasz"})
     assert all(torch.isfinite(v) for v in losses.values())
     losses["total"].backward()
     grads = [p.grad for p in model.parameters()]
     assert all(g is not None and torch.isfinite(g).all() for g in grads)
-    if name == "luseg":  # N = 2: NT-Xent lies in [ln(1+e^-2), ln(1+e^2)] (spec §2.3)
+    if name == "luseg":  # N = 2: NT-Xent lies in [ln(1+e^-2), ln(1+e^2)]
         assert 0.126 < losses["contrastive"].item() < 2.128
 
 

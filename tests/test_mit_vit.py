@@ -1,4 +1,4 @@
-"""The shared MiT and ViT encoders (luseg/nn/mit.py, luseg/nn/vit.py; spec baselines.md §2.1, §3.2, §3.10)."""
+"""The shared MiT and ViT encoders (luseg/nn/mit.py, luseg/nn/vit.py)."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ def _meta(builder, *args, **kwargs):
 
 # ---- MiT -------------------------------------------------------------------------------------------------
 def test_mit_parameter_counts_match_spec():
-    # Spec §2.1: backbone parameters of both PotCrackSeg streams together, B2 48,392,576; B4 121,685,376.
+    # The reference's backbone parameters of both PotCrackSeg streams together, B2 48,392,576; B4 121,685,376.
     assert 2 * _count(_meta(build_mit, "b2")) == 48_392_576
     assert 2 * _count(_meta(build_mit, "b4")) == 121_685_376
     # "All 332 encoder tensors of an MiT-B2 checkpoint" — the same tensor set as the SegFormer file.
@@ -112,7 +112,7 @@ def test_mit_loads_a_local_checkpoint(tmp_path):
 
 # ---- ViT -------------------------------------------------------------------------------------------------
 def test_vit_parameter_counts_match_spec():
-    # Spec §3.10 counts timm's model incl. the unused final norm (2D) and 1000-class head (D·1000 + 1000),
+    # The published counts are timm's model incl. the unused final norm (2D) and 1000-class head (D·1000 + 1000),
     # which are not built here.
     for variant, expected in (("base", 86_859_496), ("large", 304_715_752)):
         model = _meta(build_vit, variant, img_size=384)

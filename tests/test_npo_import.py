@@ -92,7 +92,7 @@ def test_depth_zero_exactly_on_no_depth_colour(imported):
         assert depth.dtype == np.uint16 and depth.shape == (288, 512)
         invalid = (rgb_of(FIXTURE / "depth" / f"depth{i}.png") == NO_DEPTH_RGB).all(axis=-1)
         np.testing.assert_array_equal(depth == 0, invalid)
-        assert 0.42 <= invalid.mean() <= 0.71  # baselines.md §4.5: 42-70 % invalid
+        assert 0.42 <= invalid.mean() <= 0.71  # the samples are 42-70 % invalid
 
 
 def test_depth_grows_with_distance_on_the_road(imported):
@@ -135,7 +135,7 @@ def test_rgb_is_byte_identical_and_splits(imported):
 
 def test_imported_dataset_passes_check_and_loads(imported):
     dst, _ = imported
-    # Evaluation-only samples: the empty train/validation splits fail a full check (issue 15), the test
+    # Evaluation-only samples: the empty train/validation splits fail a full check, the test
     # split passes.
     with pytest.raises(DatasetError, match=r"train\.txt: empty split"):
         check_dataset(dst, "npo")

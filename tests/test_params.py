@@ -1,5 +1,5 @@
-"""`luseg params MODEL`: the inference network's trainable parameters, checked against the spec's
-per-module counts (luseg.md §1.8, baselines.md §1)."""
+"""`luseg params MODEL`: the inference network's trainable parameters, checked against the
+reference implementations' per-module counts."""
 
 from __future__ import annotations
 

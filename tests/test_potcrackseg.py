@@ -1,4 +1,4 @@
-"""PotCrackSeg (baselines/potcrackseg.py; spec baselines.md §2): targets, shapes, counts, loss, overfitting."""
+"""PotCrackSeg (baselines/potcrackseg.py): targets, shapes, counts, loss, overfitting."""
 
 from __future__ import annotations
 
@@ -72,7 +72,7 @@ def test_paper_b2_parameter_counts_per_module():
     with torch.device("meta"):
         model = PotCrackSeg(backbone="b2")
     head = model.decode_head
-    # Spec §2.1 / §2.7.
+    # The reference's counts.
     assert _count(model.encoder_rgb) + _count(model.encoder_depth) == 48_392_576
     assert _count(head) == 4_209_386
     assert _count(head.head_rgb.linear_c) + _count(head.head_depth.linear_c) == 1_052_672
@@ -88,7 +88,7 @@ def test_paper_b2_parameter_counts_per_module():
 
 @pytest.mark.parametrize(("backbone", "gflops"), [("b0", 65.5), ("b2", 102.2)])
 def test_gflops_match_spec(backbone, gflops):
-    # Spec §2.7: GFLOPs (2 per MAC) of one 1×(3+1)×288×512 forward, counted on the meta device.
+    # The reference's GFLOPs (2 per MAC) of one 1×(3+1)×288×512 forward, counted on the meta device.
     with torch.device("meta"):
         model = PotCrackSeg(backbone=backbone).eval()
         batch = {k: v.to("meta") for k, v in _batch(1, 288, 512).items()}
@@ -99,7 +99,7 @@ def test_gflops_match_spec(backbone, gflops):
 
 
 def test_drop_path_quirk_and_head_init():
-    # Spec §2.1 MiT-B2 rates: stage 2 constant, RGB 0.02, depth 0.0267.
+    # The reference's MiT-B2 rates: stage 2 constant, RGB 0.02, depth 0.0267.
     rgb = potcrackseg_drop_path_rates((3, 4, 6, 3), 0.1, "rgb")
     depth = potcrackseg_drop_path_rates((3, 4, 6, 3), 0.1, "depth")
     assert rgb[0] == pytest.approx([0.0, 0.1 / 15, 0.2 / 15])

@@ -15,7 +15,7 @@ CPU = torch.device("cpu")
 
 
 class Tiny(nn.Module):
-    """conv + BatchNorm, taking and returning the batch dicts of the model contract (DESIGN §3.5)."""
+    """conv + BatchNorm, taking and returning the batch dicts of the model contract (luseg.models)."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -28,8 +28,8 @@ class Tiny(nn.Module):
 def test_each_use_offers_the_names_it_always_did():
     assert names("bench") == (
         "fp32", "fp32_cl", "tf32", "bf16", "fast_fp32", "fast", "fast_compile", "cuda_graphs",
-        "onnxruntime", "onnxruntime_int8",  # issue 14: what a deployment runs (CPU only)
-        "int8_reference",  # issue 14: the VNNI int8 model's answers on any CPU (--parity only)
+        "onnxruntime", "onnxruntime_int8",  # what a deployment runs (CPU only)
+        "int8_reference",  # the VNNI int8 model's answers on any CPU (--parity only)
     )  # fmt: skip
     assert names("bench", device="cpu")[-3:] == ("onnxruntime", "onnxruntime_int8", "int8_reference")
     assert "onnxruntime" not in names("bench", device="cuda")

@@ -1,4 +1,4 @@
-"""One owner per run folder, every fault one line, nothing left behind (issue 15).
+"""One owner per run folder, every fault one line, nothing left behind.
 
 The lock tests use real processes: a small driver script (written to tmp) registers a tiny model whose
 forward waits for a gate file, so the first process is known to hold its run folder while the second

@@ -1,4 +1,4 @@
-"""luseg.nn.resnet: torchvision layout, taps, checkpoint loading, the channel-mean depth stem (DESIGN §3.4)."""
+"""luseg.nn.resnet: torchvision layout, taps, checkpoint loading, the channel-mean depth stem."""
 
 from __future__ import annotations
 

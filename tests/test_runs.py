@@ -1,4 +1,4 @@
-"""The run store (luseg.runs, DESIGN §3.6): atomic writes, run ids, config checks, strict JSON."""
+"""The run store (luseg.runs): atomic writes, run ids, config checks, strict JSON."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Simulator geometry against the pinhole model (issue 3; specs/simulator.md §1.1, §5.2)."""
+"""Simulator geometry against the pinhole model (data_tools/sim/camera.py, render.py)."""
 
 import numpy as np
 import pytest

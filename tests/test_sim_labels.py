@@ -1,4 +1,4 @@
-"""Label rules on planted objects (issue 3; specs/simulator.md §2.2-2.3, §6.2)."""
+"""Label rules on planted objects (data_tools/sim/labels.py, craters.py, rocks.py)."""
 
 import numpy as np
 import pytest
@@ -105,7 +105,7 @@ def test_rock_inside_crater_is_positive_and_shadows_keep_labels():
 
 
 def test_profile_lut_matches_the_diffusion_table():
-    """Spec §2.3: rim-to-floor depth / D of the blurred Fassett & Thomson profile."""
+    """Rim-to-floor depth / D of the blurred Fassett & Thomson profile."""
     lut = craters.profile_lut()
     table = {0.0: 0.217, 0.04: 0.207, 0.08: 0.187, 0.1: 0.174, 0.15: 0.137, 0.2: 0.102, 0.3: 0.054}
     for s, want in table.items():
@@ -117,7 +117,7 @@ def test_profile_lut_matches_the_diffusion_table():
 
 
 def test_clearance_travels_in_the_parameters():
-    """The clearance is read from the family's parameters by labels.py, nowhere else (issue 13 item 6)."""
+    """The clearance is read from the family's parameters by labels.py, nowhere else."""
     from data_tools.sim import landscape
 
     params = scenes.family_params(scenes.load_presets(), "LR")

@@ -1,4 +1,4 @@
-"""Photometry and the camera chain (issue 3; specs/simulator.md §3.1-3.5)."""
+"""Photometry and the camera chain (data_tools/sim/photometry.py)."""
 
 from itertools import pairwise
 

@@ -1,4 +1,4 @@
-"""Hard shadows by the rotated cumulative maximum (issue 3; specs/simulator.md §3.4)."""
+"""Hard shadows by the rotated cumulative maximum (data_tools/sim/shadows.py)."""
 
 import cv2
 import numpy as np

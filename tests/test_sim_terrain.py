@@ -1,4 +1,4 @@
-"""Terrain statistics: fractal regolith, crater and rock size-frequency sampling (specs/simulator.md §2)."""
+"""Terrain statistics: fractal regolith, crater and rock size-frequency sampling."""
 
 import numpy as np
 import pytest
@@ -43,7 +43,7 @@ def test_crater_counts_follow_the_trask_equilibrium():
 
 @pytest.mark.parametrize("model", ["viper", "haworth", "golombek"])
 def test_rock_models_give_the_tabulated_densities(model):
-    # rocks per 100 m² with D >= 0.2 m (spec §2.4): VIPER 1.6, Haworth 15, Golombek-Rapp k = 0.05: 24
+    # rocks per 100 m² with D >= 0.2 m: VIPER 1.6, Haworth 15, Golombek-Rapp k = 0.05: 24
     params = {"model": model, "golombek_k": 0.05, "density_scale": 1.0}
     want = {"viper": 1.6, "haworth": 15.0, "golombek": 24.0}[model]
     d = rocks.sample_sizes(params, 0.2, 5.0, 100.0 * 200, np.random.default_rng(1))

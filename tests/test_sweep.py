@@ -1,4 +1,4 @@
-"""Sweeps (luseg.experiment: spec, plan, execute, cli; issue 6 item 2, DESIGN §3.6-3.7, tooling spec §6.2).
+"""Sweeps (luseg.experiment: spec, plan, execute, cli).
 
 Plan tests expand the project's real sweep files (no training). Execution tests train tiny registered
 models for real on a toy LunarSeg-layout dataset in tmp_path: a plain model, a "student" that needs it
@@ -241,7 +241,7 @@ def test_sweep_trains_in_order_skips_done_and_continues_past_failures(setup, tmp
     assert [r["label"] for r in manifest["rows"]] == ["Tiny", "Student", "Broken", "Student of broken"]
     assert manifest["dataset"]["simulate"] == {"frames": 12, "size": "32x32", "seed": 3}
     rc, out = sweep([path], experiments, runs, dry_run=True)
-    # A first attempt that fails before its first checkpoint leaves nothing behind (issue 15): still new.
+    # A first attempt that fails before its first checkpoint leaves nothing behind: still new.
     assert out.count(" done ") == 2 and out.count(" partial ") == 0 and out.count(" new ") == 2
 
 

@@ -1,4 +1,4 @@
-"""The generic trainer (luseg.training), optimizers and schedules (luseg.training.optim): issue 4 items 5-6.
+"""The generic trainer (luseg.training), optimizers and schedules (luseg.training.optim).
 
 A tiny registered model (one conv + BN + dropout + 1x1 head, cross-entropy) trains on a toy
 LunarSeg-layout dataset written to tmp, so every test trains for real in about a second. The helpers
@@ -360,7 +360,7 @@ def test_param_groups_exempt_norms_and_biases_and_skip_frozen():
 def test_schedules():
     f = lr_factor({"name": "exponential", "gamma": 0.95}, iters_per_epoch=10, epochs=200)
     assert [f(i) for i in (0, 9, 10, 19, 20)] == pytest.approx([1, 1, 0.95, 0.95, 0.95**2])
-    assert f(196 * 10) * 0.01 == pytest.approx(4.3e-7, rel=0.02)  # luseg.md §4.1: lr at epoch 196
+    assert f(196 * 10) * 0.01 == pytest.approx(4.3e-7, rel=0.02)  # the reference's lr at epoch 196
     p = lr_factor({"name": "poly", "power": 1.0, "warmup_iters": 10, "warmup_ratio": 0.1}, 10, 10)
     assert p(0) == pytest.approx(0.1) and p(5) == pytest.approx((0.1 + 0.9 * 0.5) * 0.95)
     assert p(10) == pytest.approx(0.9) and p(99) == pytest.approx(0.01) and p(100) == 0.0

@@ -249,7 +249,7 @@ def test_embedded_blueprint_has_inputs_and_one_overlay_per_model(tmp_path):
 
 
 def test_sixteen_frames_four_models_stay_small(tmp_path):
-    """The size target of tooling §1.7 (JPEG RGB, uint8 maps): 16 frames x 4 models at 128x96 < 1 MB."""
+    """The size target (JPEG RGB, uint8 maps): 16 frames x 4 models at 128x96 < 1 MB."""
     frames, models, preds, curves = synthetic(n=16, h=96, w=128, labels=("a", "b"))
     models = models_from_labels(["potcrackseg", "clft", "inconseg", "luseg"])
     preds = {m.key: [np.roll(p, k, axis=0) for p in preds["a"]] for k, m in enumerate(models)}

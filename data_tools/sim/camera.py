@@ -1,4 +1,4 @@
-"""The LESS-compatible pinhole camera and rover-body poses (specs/simulator.md §1.1).
+"""The LESS-compatible pinhole camera and rover-body poses.
 
 Default: 640x480, 90 deg horizontal FOV (fx = fy = 320, cx = 320, cy = 240), camera centre 1.5 m above and 1 m
 ahead of the rover origin, rigid to the body (pitch = roll = 0 relative to it). World frame: x, y horizontal,

@@ -1,5 +1,5 @@
 """Craters: equilibrium size-frequency sampling, the fresh simple-crater profile, diffusion degradation, stamping
-(specs/simulator.md §2.1-2.3, label rule §6.2).
+(the label rule is in data_tools/sim/labels.py).
 
 Profile: Fassett & Thomson 2014 polynomial (h in units of D, r = distance / radius; rim +0.0368 D at r = 0.98,
 floor -0.181 D, zero at r = 1.5), vertically rescaled to the crater's fresh depth/diameter ratio. Degradation is
@@ -100,7 +100,7 @@ def crater_table(
     clearance: float,
     force_fresh: np.ndarray | None = None,
 ) -> dict[str, np.ndarray]:
-    """Per-crater shape parameters: degradation, depth, ellipse, rim jitter, hazard flag (spec §2.2-2.3, §6.2).
+    """Per-crater shape parameters: degradation, depth, ellipse, rim jitter, hazard flag.
 
     force_fresh: optional bool per crater, fresh regardless of the family's fresh fraction.
     """
@@ -201,7 +201,7 @@ def stamp(
 ) -> None:
     """Add craters `rows` of `table` (default all) to `height` in place, largest first, baking ids, margins.
 
-    crater_id: the youngest crater whose rim crest (r/R <= 1) contains the texel (spec §6.2 overlap rule);
+    crater_id: the youngest crater whose rim crest (r/R <= 1) contains the texel (the label overlap rule);
     ids are table row + 1. neg_margin: max over hazardous craters of (1 - r/R) R, metres, clipped to ±5 cm
     (> 0 = inside the rim). albedo_gain: multiplied by the bright ejecta halo of fresh craters.
     """

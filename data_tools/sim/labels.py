@@ -1,4 +1,4 @@
-"""Per-pixel labels from the rendered geometry (specs/simulator.md §6.2).
+"""Per-pixel labels from the rendered geometry.
 
 A pixel takes the class of the surface point its ray hits, looked up in label layers baked into the terrain at
 stamp time, so labels and depth come from one geometry: positive (2) where the point belongs to a rock whose
@@ -26,7 +26,7 @@ BACKGROUND, NEGATIVE, POSITIVE = 0, 1, 2
 
 
 def clearance(params: Mapping[str, Any]) -> float:
-    """The obstacle clearance (m) of a family's resolved parameters: h_pos = d_neg (spec §6.2)."""
+    """The obstacle clearance (m) of a family's resolved parameters: h_pos = d_neg."""
     return float(params["labels"]["clearance_m"])
 
 
@@ -101,7 +101,7 @@ CRATER_COLUMNS = (
 
 def visible_instances(terrain: Terrain, cls: np.ndarray, rock: np.ndarray, crater: np.ndarray) -> dict:
     """Crater / rock instances seen in the frame, as compact tables {columns, rows}: position, size, rim-to-floor
-    depth or exposed height, whether they are obstacles, pixels seen and pixels labelled (spec §5.5)."""
+    depth or exposed height, whether they are obstacles, pixels seen and pixels labelled."""
     out = {}
     for kind, ids, label, table, columns, extra in (
         (

@@ -1,9 +1,9 @@
-"""Build one terrain of a scene family: relief, craters, rocks, albedo, sun (specs/simulator.md §2, §5.3).
+"""Build one terrain of a scene family: relief, craters, rocks, albedo, sun.
 
 Every random choice comes from a generator seeded by (run seed, terrain index, stream) with numpy SeedSequence,
 so a terrain is the same whichever worker builds it and whatever else was built before. Objects are placed both
 by their size-frequency distributions over the whole fine tile and, in addition, in the rover's field of view
-(the spec's §5.6 note: at equilibrium densities too few craters fall in the near field to give useful
+(at equilibrium densities too few craters fall in the near field to give useful
 negative-class pixel fractions).
 """
 

@@ -1,4 +1,4 @@
-"""Regolith photometry and the camera's image chain (specs/simulator.md §3.1-3.5).
+"""Regolith photometry and the camera's image chain.
 
 Reflectance: lunar-Lambert (McEwen 1991; L(g) as in USGS ISIS `LunarLambertMcEwen`) by default, or a Hapke
 (2002 IMSA + 1984 macroscopic roughness) table over (mu0, mu, cos g) as an option; a shadow-hiding opposition
@@ -172,7 +172,7 @@ class Shading:
 
 
 def shade(geom: Geometry, terrain: Terrain, fx: float, cfg: dict) -> Shading:
-    """Reflected sunlight + fill at every hit point (spec §3.1, §3.3)."""
+    """Reflected sunlight + fill at every hit point."""
     fine = geom.in_fine
     pts = geom.points
     far = ~fine

@@ -1,7 +1,7 @@
 """One simulation job = one terrain and the rover trajectory over it: build, render every frame, write it.
 
 Jobs are independent and seeded only by (run seed, terrain index[, frame index]), so a pool can run them in any
-order on any number of workers and produce byte-identical files (specs/simulator.md §5.4).
+order on any number of workers and produce byte-identical files.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""What a simulate run makes: frames per scene family and split, terrains, frame names (DESIGN §3.1, issue 3).
+"""What a simulate run makes: frames per scene family and split, terrains, frame names.
 
 Default split is terrain-disjoint: whole terrains (trajectories) are assigned to train/validation/test, in the
 paper's 3085 : 1028 : 1030 proportions *within every family*, so every split has every family and no terrain

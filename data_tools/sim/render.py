@@ -1,5 +1,5 @@
 """The column (VoxelSpace-style) renderer of a heightfield, exact for a level pinhole camera, plus the rotation
-warp for a pitched/rolled camera (specs/simulator.md §5.2).
+warp for a pitched/rolled camera.
 
 Level camera: every image column is a vertical plane through the camera centre. Along it, at horizontal range r,
 the terrain's slope from the camera is s = (h(r) - cz) / r; a pixel ray of slope t first meets the terrain at the
@@ -8,8 +8,8 @@ height lookup over (columns x samples), one cumulative maximum, one bincount tha
 first-hit sample, then linear refinement between the bracketing samples (exact on planar ground).
 Tilted camera: render a virtual level camera with the same centre and yaw covering the real frustum, give each
 real pixel the hit distance of its nearest virtual ray taken along the real ray, and refine it by one Newton
-step onto the surface (depth and world points stay consistent, spec §5.2 "recompute depth from the warped world
-points").
+step onto the surface (depth and world points stay consistent: depth is recomputed from the warped world
+points).
 """
 
 from __future__ import annotations
@@ -278,7 +278,7 @@ def _newton_step(terrain: Terrain, points: np.ndarray, unit: np.ndarray, d: np.n
 
 
 def render(terrain: Terrain, intr: Intrinsics, pose: Pose, cfg: dict, cam_height: float = 1.5) -> Geometry:
-    """Geometry of one frame: hit points, planar depth, view vectors (spec §5.2)."""
+    """Geometry of one frame: hit points, planar depth, view vectors."""
     rays = pixel_rays(intr)
     rot = pose.rotation()
     centre = pose.centre

@@ -1,5 +1,5 @@
 """Rocks: size-frequency models, irregular partly buried shapes, clustering on fresh ejecta, stamping
-(specs/simulator.md §2.4-2.5, label rule §6.2).
+(the label rule is in data_tools/sim/labels.py).
 
 Each rock is a heightfield bump (no overhangs): an elliptical outline perturbed by low harmonics, a steep-sided
 dome z = H (1 - ρ²)^p cut by a few random planes (flat faces with sharp edges, so terminators are sharp), seated
@@ -16,7 +16,7 @@ import numpy as np
 from data_tools.sim.craters import sample_power_law
 from data_tools.sim.labels import positive_rock
 
-POWER_LAWS = {  # N(>D) = c D^-b per m², D in m (synthterrain rock/functions.py, spec §2.4)
+POWER_LAWS = {  # N(>D) = c D^-b per m², D in m (synthterrain rock/functions.py)
     "viper": (3e-4, 2.482),
     "haworth": (2e-3, 2.6607),
     "intercrater": (1e-4, 1.75457),
@@ -57,7 +57,7 @@ def sample_sizes(
 
 
 def cluster_positions(cx: float, cy: float, radius: float, n: int, rng: np.random.Generator) -> np.ndarray:
-    """Ejecta cluster around a fresh crater: density ∝ exp(-d / 0.7 R) on 0.9-2 R, ~5 % inside (spec §2.4)."""
+    """Ejecta cluster around a fresh crater: density ∝ exp(-d / 0.7 R) on 0.9-2 R, ~5 % inside."""
     inner = rng.random(n) < 0.05
     u = rng.random(n)
     lam = 0.7 * radius

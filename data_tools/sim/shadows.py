@@ -1,9 +1,9 @@
-"""Hard shadows from one distant sun on a heightfield: the rotated cumulative-maximum method (spec §3.4).
+"""Hard shadows from one distant sun on a heightfield: the rotated cumulative-maximum method.
 
 The tile is rotated so sunlight travels along +x'; with q(x') = h(x') + x' tan(e) a texel is lit iff
 q(x') >= max over x'' < x' of q(x''). Tracking *where* that running maximum was set gives the occluder's distance
 d, hence the occluder's elevation angle seen from the texel; the visible part of the 0.53 deg sun disc above that
-horizon (taken linear across the disc) gives a physically sized penumbra (0.0093 d, spec §3.3) instead of a blur
+horizon (taken linear across the disc) gives a physically sized penumbra (0.0093 d) instead of a blur
 of fixed width.
 Computed once per terrain and sun, O(N²).
 """

@@ -1,7 +1,7 @@
-"""Heightfield tiles and the fractal regolith (specs/simulator.md §2.6, §5.3).
+"""Heightfield tiles and the fractal regolith.
 
 A `Terrain` is a fine tile (2.5 cm texels, where craters and rocks live) embedded in a coarse far-field tile
-(0.5 m texels, hundreds of metres) so the fine tile's edge never becomes a false horizon (§5.7). Both carry the
+(0.5 m texels, hundreds of metres) so the fine tile's edge never becomes a false horizon. Both carry the
 same self-affine fBm: the coarse tile holds the wavelengths above `crossover_m`, the fine tile the ones below,
 with complementary spectral filters so the sum has the single power law P(k) ∝ k^-(2H+2) everywhere.
 Layers used by the renderer are baked next to the height (gradient, albedo, sun-lit fraction; label margins and
@@ -169,7 +169,7 @@ def structure_unit(hurst: float, k_min: float, k_max: float, lag: float = 1.0) -
 
 
 def fbm_scale(nu_1m: float, hurst: float, k_min: float, k_max: float) -> float:
-    """Factor that gives the unit-PSD fBm an RMS height difference `nu_1m` at 1 m lag (spec §2.6)."""
+    """Factor that gives the unit-PSD fBm an RMS height difference `nu_1m` at 1 m lag."""
     return nu_1m / np.sqrt(structure_unit(round(hurst, 6), k_min, k_max))
 
 
@@ -239,7 +239,7 @@ def noise_field(n: int, rng: np.random.Generator, slope: float = 1.0) -> np.ndar
 
 
 def albedo_map(n: int, base: float, rel_noise: float, rng: np.random.Generator, sub: int = 2) -> np.ndarray:
-    """Regolith albedo with low-amplitude multi-scale variation, no tiling (spec §3.2)."""
+    """Regolith albedo with low-amplitude multi-scale variation, no tiling."""
     m = max(n // sub, 8)
     noise = noise_field(m, rng, slope=0.9)
     if m != n:

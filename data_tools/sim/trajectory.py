@@ -1,4 +1,4 @@
-"""Rover trajectories over a terrain and the camera poses along them (specs/simulator.md §1.1, §2.7).
+"""Rover trajectories over a terrain and the camera poses along them.
 
 The rover drives into the fine tile from near one edge at a constant speed with a slowly turning heading and
 captures at `capture_hz` (LESS: 10 Hz). On rough ground the body (hence the rigid camera) pitches and rolls with

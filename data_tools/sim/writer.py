@@ -1,4 +1,4 @@
-"""Writing the LunarSeg layout (DESIGN §3.1, specs/simulator.md §5.5): `<out>/{image,depth,label,meta}/<name>`,
+"""Writing the LunarSeg layout: `<out>/{image,depth,label,meta}/<name>`,
 split files, `scenes.csv`, per-scene split files.
 
 Every file is encoded in memory and written to a temporary name in the same folder, then renamed

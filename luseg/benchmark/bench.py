@@ -1,6 +1,6 @@
-"""`luseg bench`: latency, throughput, parameters, MACs and peak memory per model and precision (issue 7).
+"""`luseg bench`: latency, throughput, parameters, MACs and peak memory per model and precision.
 
-Protocol (spec luseg.md §6, tooling.md §4.4): the model in eval mode under inference_mode; one random
+Protocol: the model in eval mode under inference_mode; one random
 batch prepared on the device beforehand in the setting's dtype and memory format (loading, copies to
 the device, argmax and the confusion matrix are outside the timing, as in the reference demo);
 `--warmup` untimed forwards, then `--runs` forwards timed one by one (`luseg.benchmark.measure`).

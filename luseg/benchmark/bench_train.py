@@ -1,4 +1,4 @@
-"""Training throughput: `luseg bench-train` times full optimisation steps (issue 4's numbers).
+"""Training throughput: `luseg bench-train` times full optimisation steps.
 
 One step = forward in train mode, the model's own loss (Lovász + CDFM for Stage II, with a frozen
 teacher loaded from a file as in real training), backward, optimizer step — the work the trainer does

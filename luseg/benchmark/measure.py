@@ -1,13 +1,14 @@
 """How `luseg bench` and `luseg bench-train` measure: timers, peak memory, MAC counts, the hardware record.
 
-Timing (spec luseg.md §6, tooling.md §4.4): `--warmup` untimed forwards, then `--runs` forwards timed one
+Timing: `--warmup` untimed forwards, then `--runs` forwards timed one
 by one — CUDA: synchronize, event, forward, event, synchronize; CPU: `time.perf_counter` around the
 forward. `latency_stats` gives the median (= p50) and p90 (linear interpolation), mean, std, every run,
 and throughput = batch / median.
 
 GMACs: `torch.utils.flop_counter.FlopCounterMode` FLOPs / 2 for one forward, counted on the meta device
 (convolutions, transposed convolutions, linear layers, matmuls, attention; not normalisation,
-activations or interpolation), i.e. multiply-accumulates, the unit of spec luseg.md §1.8.
+activations or interpolation), i.e. multiply-accumulates, the unit of the reference GMACs that
+tests/test_luseg_models.py checks.
 
 Peak memory: on CPU the process' peak resident set during the measured code (VmHWM after a reset
 through /proc/self/clear_refs; where that is refused, ru_maxrss, the lifetime peak — `PeakMemory.kind`

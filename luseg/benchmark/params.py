@@ -1,4 +1,4 @@
-"""`luseg params MODEL`: trainable parameters of a model's inference network (issue 4 item 4).
+"""`luseg params MODEL`: trainable parameters of a model's inference network.
 
 Builds the model from its YAML (`luseg.config.resolve`: model file, recipe, profile, `--set`) on the
 meta device — no memory, no weights read — and prints one line per top-level module, a subtotal per

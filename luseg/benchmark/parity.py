@@ -1,6 +1,6 @@
-"""`luseg bench --parity RUN`: does the fast inference path give a trained run's answers? (issue 7 item 2)
+"""`luseg bench --parity RUN`: does the fast inference path give a trained run's answers?
 
-`parity(reference, fast, batches)` measures what the issue's parity targets need: the fraction of pixels
+`parity(reference, fast, batches)` measures what the parity targets need: the fraction of pixels
 with the same argmax class and the mIoU of each against the labels (luseg.metrics). `run_parity`
 applies it to fp32 eager and `make_fast` on every image of a run's split and checks `PARITY_TARGETS`.
 """
@@ -26,8 +26,8 @@ from luseg.inference.precision import lookup, prepared, runs_int8
 from luseg.metrics import ConfusionMatrix
 from luseg.runs import Run
 
-PARITY_TARGETS = {"same_class": 0.995, "miou_delta_points": 0.2}  # issue 7 item 2
-INT8_PARITY_TARGETS = {"same_class": 0.99, "miou_delta_points": 0.5}  # issue 14 item 1: int8 forms
+PARITY_TARGETS = {"same_class": 0.995, "miou_delta_points": 0.2}  # the fast path vs fp32 eager
+INT8_PARITY_TARGETS = {"same_class": 0.99, "miou_delta_points": 0.5}  # int8 forms: looser
 
 
 def parity(
@@ -38,12 +38,12 @@ def parity(
     num_classes: int = NUM_CLASSES,
     ignore_index: int = IGNORE_INDEX,
 ) -> dict[str, Any]:
-    """Argmax agreement and mIoU of `reference` (fp32 eager) vs `fast` over `batches` (issue 7 item 2).
+    """Argmax agreement and mIoU of `reference` (fp32 eager) vs `fast` over `batches`.
 
     Returns `same_class` (fraction of all pixels, ignored ones included, with the same argmax),
     `same_class_labelled` (over pixels whose label is not `ignore_index`), `pixels`, and — when the
     batches carry `label` — `miou_reference`, `miou_fast`, `miou_delta` (fast − reference, in points of
-    percent, on the two obstacle classes, DESIGN §3.2) and both confusion matrices.
+    percent, on the two obstacle classes) and both confusion matrices.
     """
     same = total = same_lab = total_lab = 0
     cms = {

@@ -18,7 +18,7 @@ WEIGHTS_NOTE = "random (BatchNorm statistics set from random input); latency doe
 
 
 def random_batch(size: tuple[int, int], batch: int, device: torch.device, seed: int = 0) -> dict[str, Tensor]:
-    """rgb in [0,1] [B,3,H,W] and a normalised depth [B,1,H,W] in [0,1] (the dataset contract, DESIGN §3.1)."""
+    """rgb in [0,1] [B,3,H,W] and a normalised depth [B,1,H,W] in [0,1] (what the readers of luseg.data give)."""
     gen = torch.Generator().manual_seed(seed)
     h, w = size
     rgb = torch.rand(batch, 3, h, w, generator=gen)

@@ -1,4 +1,4 @@
-"""Whole-dataset validation behind `luseg data check` (DESIGN §3.1).
+"""Whole-dataset validation behind `luseg data check`.
 
 Reads every sample of every split with the training readers themselves (`RGBDDataset.read`), so a
 dataset that passes here cannot fail on a file fault during training. Stops at the first fault with

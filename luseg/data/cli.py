@@ -1,4 +1,4 @@
-"""`luseg data check ROOT --layout lunarseg|npo` (DESIGN §3.1, §3.9).
+"""`luseg data check ROOT --layout lunarseg|npo`.
 
 Exit 0 with a one-line summary; on the first fault a DatasetError, which `luseg.cli` prints as one
 line ("error: <path>: <fault>") with exit code 2.

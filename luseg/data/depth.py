@@ -1,9 +1,9 @@
-"""Depth encodings and the two normalisation modes (DESIGN §3.1; luseg.md §4.4, §11.3).
+"""Depth encodings and the two normalisation modes.
 
 On disk depth is a single-channel 8- or 16-bit PNG, 0 = no depth. A dataset knows (or not) the metric
 scale of its codes, `scale_m` = metres per code:
   - LunarSeg 16-bit: millimetres (the simulator's encoding), scale_m = 0.001;
-  - 8-bit depth, and NPO (units undocumented, baselines.md §4.4): scale unknown, scale_m = None.
+  - 8-bit depth, and NPO (units undocumented): scale unknown, scale_m = None.
 
 Modes:
   - `max`: depth / the image's own maximum (the reference behaviour), guarded: an all-zero map stays
@@ -12,7 +12,7 @@ Modes:
     the full-scale convention: the largest code of the dtype (255 or 65535) stands for `max_range_m`,
     so the normalised value is code / dtype maximum. This keeps `metric` a fixed, per-dataset linear
     map (unlike `max`, which changes from frame to frame) without inventing units.
-  - `inverse` (project switch, issue 11): d = min(1, near_m / metres), no depth (sky) = 0. A linear map
+  - `inverse` (project switch): d = min(1, near_m / metres), no depth (sky) = 0. A linear map
     squashes the 2-10 m band where the obstacles are into a few hundredths when the far field reaches
     ~65 m; inverse depth spends the range on the near field (1 m -> 1, 2 m -> 0.5, 10 m -> 0.1) and
     keeps the sky at 0, next to the far field rather than next to the rover. Unknown scale: the

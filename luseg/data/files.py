@@ -1,4 +1,4 @@
-"""Reading and validating the files of a dataset: PNG images and split files (DESIGN §3.1).
+"""Reading and validating the files of a dataset: PNG images and split files.
 
 Every reader raises `DatasetError("<path>: <fault>")` on bad input and never repairs anything. The same
 functions serve training-time loading and `luseg data check`, so both see exactly the same faults.

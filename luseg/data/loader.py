@@ -1,4 +1,4 @@
-"""Reproducible DataLoaders over the dataset readers (DESIGN §3.1, §4: no global state).
+"""Reproducible DataLoaders over the dataset readers (no global state).
 
 Training order is a permutation drawn from (seed, epoch) only, and augmentation draws from
 (seed, epoch, index) only, so epoch e of a resumed run sees exactly the batches of epoch e of an

@@ -1,8 +1,8 @@
-"""The NPO layout (DESIGN §3.1; baselines.md §4.2, luseg.md §7.2), as lab-sun/InconSeg's loader reads it.
+"""The NPO layout, as lab-sun/InconSeg's loader reads it.
 
     <root>/{train,validation,test}.txt      names such as 000164
     <root>/left/left<name>.png              RGB left image, 3 channels
-    <root>/depth/depth<name>.png            single channel; units undocumented (baselines.md §4.4)
+    <root>/depth/depth<name>.png            single channel; units undocumented
     <root>/labels/label<name>.png           single channel, {0,1,2} (1 negative, 2 positive)
 
 NPO has no scene tags (all ""). Its depth scale is unknown, so `metric` mode uses the full-scale

@@ -1,4 +1,4 @@
-"""Resizing and joint augmentation of (rgb, depth, label) arrays (DESIGN §3.1; luseg.md §4.3-4.4, §11.3).
+"""Resizing and joint augmentation of (rgb, depth, label) arrays.
 
 Resize rules: RGB bilinear when enlarging, INTER_AREA when shrinking (both sides no larger); depth and
 labels nearest (`INTER_NEAREST_EXACT`, pixel-centre sampling like PIL's NEAREST, so no depth values or

@@ -1,9 +1,10 @@
-"""Evaluation: confusion counts of a split, and the eval files of a run (DESIGN §3.2, §3.6; luseg.md §5, §11.4-5).
+"""Evaluation: confusion counts of a split, and the eval files of a run.
 
 Every sample of the split is counted exactly once: batches are formed in order without drop_last
-(unlike the reference test loader, luseg.md §5.1), and under DDP each rank takes `indices[rank::world]`
-and the counts are summed across ranks (`luseg.distributed.reduce_counts`). The counts file
-`eval/<split>_counts.npz` (total, per scene, per image, written by `luseg.metrics.SplitCounts`) is the
+(unlike the reference test loader, which drops the last incomplete batch), and under DDP each rank
+takes `indices[rank::world]` and the counts are summed across ranks (`luseg.distributed.reduce_counts`).
+The counts file `eval/<split>_counts.npz` (total, per scene, per image, written by
+`luseg.metrics.SplitCounts`) is the
 source of truth; `eval/<split>.json` holds the metrics computed from it. `evaluate_run` is what
 `luseg evaluate RUN` runs (luseg.evaluation.cli).
 
@@ -139,7 +140,7 @@ def write_eval(run: Run, split: str, counts: SplitCounts, meta: Mapping[str, Any
 
 
 def inference_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
-    """The model config for test time: a Stage I teacher is a training-only input (DESIGN §3.5)."""
+    """The model config for test time: a Stage I teacher is a training-only input."""
     model_cfg = dict(cfg["model"])
     if "teacher_checkpoint" in model_cfg:
         model_cfg["teacher_checkpoint"] = None

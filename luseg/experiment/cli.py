@@ -1,4 +1,4 @@
-"""`luseg sweep`: expand sweep files into runs and train them (DESIGN §3.6-3.7, tooling spec §5.2, §6.2).
+"""`luseg sweep`: expand sweep files into runs and train them.
 
 `luseg sweep SWEEP.yaml [SWEEP.yaml …] [--profile P] [--shard k/n] [--dry-run] [--runs-root runs]
 [--data ROOT] [--npo-root ROOT] [--dataset NAME] [--set KEY=VALUE …] [--device D] [--data-commands]

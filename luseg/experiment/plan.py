@@ -1,4 +1,4 @@
-"""The sweep plan: sweep files expanded into ordered, de-duplicated items, and shards of it (DESIGN §3.7).
+"""The sweep plan: sweep files expanded into ordered, de-duplicated items, and shards of it.
 
 Every row × recipe × seed of the chosen profile is one run, resolved by `luseg.config.resolve` and stored
 at `<runs-root>/<sweep>/<run_id>/` (`luseg.runs.run_id`, the hash of the resolved config). Over all the

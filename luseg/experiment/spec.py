@@ -1,4 +1,4 @@
-"""The sweep file: `experiments/sweeps/*.yaml` parsed into a checked `SweepSpec` (DESIGN §3.7).
+"""The sweep file: `experiments/sweeps/*.yaml` parsed into a checked `SweepSpec`.
 
 The schema is written at the top of `experiments/sweeps/main.yaml`. A file does exactly one of three
 things: `runs:` (rows to train: model × recipe × seed), `runs_from:` (another sweep's runs, read by a

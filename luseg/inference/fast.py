@@ -1,10 +1,10 @@
-"""The fast inference path: a trained model turned into its fastest equivalent for inference (issue 7).
+"""The fast inference path: a trained model turned into its fastest equivalent for inference.
 
 `make_fast(model, example_batch)` returns a `FastModel` whose `forward(batch)` gives `{"logits": fp32}`
 like the original in eval mode, built in these steps (each recorded in `FastModel.report`):
 
 1. **Inference network only.** A copy in eval mode. Modules held outside the module tree (the LuSeg
-   Stage II teacher, DESIGN §3.5) are dropped from the copy; auxiliary outputs are discarded, so only
+   Stage II teacher) are dropped from the copy; auxiliary outputs are discarded, so only
    what produces `logits` is returned (and, compiled, only that is computed).
 2. **BatchNorm folding and inference forms** (`luseg.inference.fold`), found on a crop of the example
    batch and checked in float64 against the unrewritten network.
@@ -15,7 +15,7 @@ like the original in eval mode, built in these steps (each recorded in `FastMode
    GPU with bf16): the whole folded network is cast to bf16, inputs are cast on entry, logits are
    returned in fp32. Casting the weights once is what makes this fast on CPU: under `torch.autocast`
    every forward re-casts every weight, and on this project's 2-core AMX CPU bf16 autocast measured
-   no faster than fp32 eager at 480x640 (spec luseg.md §6 measures fp32; bf16 is this project's).
+   no faster than fp32 eager at 480x640 (the reference runtimes are fp32; bf16 is this project's).
 5. Optionally `torch.compile` (inductor, with weight freezing on CPU) and, on CUDA, CUDA-graph replay
    (`CudaGraphModel`).
 """

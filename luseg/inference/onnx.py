@@ -1,8 +1,8 @@
-"""The ONNX form of a model: export its inference network, and run the file in ONNX Runtime (issue 14).
+"""The ONNX form of a model: export its inference network, and run the file in ONNX Runtime.
 
 `export_onnx(model, size, path)` writes `InferenceNetwork(model)`: the model in eval mode taking the
 two batch tensors `rgb` [B,3,H,W] and `depth` [B,1,H,W] and returning `logits` [B,3,H,W] only (a
-LuSeg Stage II carries no teacher at inference, DESIGN §3.5, and the CDFM features are not computed).
+LuSeg Stage II carries no teacher at inference, and the CDFM features are not computed).
 H, W are fixed; the batch axis is dynamic. A model that ignores an input (luseg_rgb: depth) has no such
 input in the file, and `feeds` copes.
 

@@ -1,4 +1,4 @@
-"""Static int8 quantization of an exported ONNX model with ONNX Runtime, calibrated on real frames (issue 14).
+"""Static int8 quantization of an exported ONNX model with ONNX Runtime, calibrated on real frames.
 
 `quantize_int8(fp32_path, out_path, frames)` runs ONNX Runtime's pre-processing (shape inference and
 graph optimisation, as its quantization guide asks) and then `quantize_static` in the QDQ format:

@@ -1,4 +1,4 @@
-"""A model in ONNX Runtime, called like the fast path: batch -> {"logits"} (issue 14 items 1-2).
+"""A model in ONNX Runtime, called like the fast path: batch -> {"logits"}.
 
 `ort_form(model, example, int8=..., calibration=...)` exports `model`'s inference network
 (`luseg.inference.onnx`), quantizes it to int8 QDQ when asked (`luseg.inference.onnx_int8`, activation

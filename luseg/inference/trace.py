@@ -1,7 +1,7 @@
 """What one eval forward of a model does: every module entered and torch call made, in order.
 
 `inference_graph(model, batch)` lists the executed modules and torch calls (with input shapes), so two
-models can be shown to run the same graph (e.g. Stage II with and without CDFM, spec luseg.md §2.1);
+models can be shown to run the same graph (e.g. Stage II with and without CDFM, a training-only loss term);
 `graph_digest` is its short hash (the `graph_sha` of bench rows). `trace_forward` also records, for
 the BatchNorm folding of `luseg.inference.fold`, which layer produced each tensor and how often each
 tensor's values were read, because `torch.fx.symbolic_trace` fails on these models (their forwards

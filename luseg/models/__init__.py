@@ -1,4 +1,4 @@
-"""Segmentation networks and the registry that names them (DESIGN §3.5)."""
+"""Segmentation networks and the registry that names them."""
 
 from luseg.models.registry import build_model, list_models, model_info, register_model
 

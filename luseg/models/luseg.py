@@ -1,7 +1,5 @@
 """The LuSeg networks: Stage I `luseg_rgb`, Stage II `luseg` (the final LuSeg), and `luseg_depth`.
 
-Spec: luseg.md §1 (networks), §2 (CDFM and NT-Xent), §3 (losses), §9 (quirks), §11 (project decisions).
-
 - `luseg_rgb` (reference LuSeg_RGB): RGB ResNet encoder + five up-blocks; at every decoder stage the
   decoder feature and the encoder skip are concatenated → conv3×3 (bias) → BN (no ReLU); the stem skip
   (before max-pool) first passes its own conv3×3 64→128 (`skip_tranform_rgb`, sic). Loss: Lovász-Softmax.
@@ -9,7 +7,7 @@ Spec: luseg.md §1 (networks), §2 (CDFM and NT-Xent), §3 (losses), §9 (quirks
   decoder (`deconv*_rgb`) whose skips concatenate both modalities ([decoder, rgb, depth]). Loss:
   Lovász + λ·NT-Xent(x1, x2) with x2 = the frozen Stage I RGB layer4 and x1 = the depth layer4
   (`contrast_source='depth'`, the paper) or the Stage II RGB layer4 (`'rgb'`, what the reference code
-  computes, §2.4). CDFM has no parameters (§2.1): it is the frozen teacher plus this loss term.
+  computes). CDFM has no parameters: it is the frozen teacher plus this loss term.
 - `luseg_depth`: the depth-only network of the ablation, the Stage I structure on the depth encoder
   (1-channel stem = channel mean). The reference LuSeg_Depth class is never used and its decoder is not
   specified, so this structure (concatenated skips, names `*_depth`) is a project choice.
@@ -21,12 +19,12 @@ checkpoint map one to one. Deviations, each deliberate:
 - the reference's unused modules are not built (LuSeg_S's depth decoder and RGF fusion modules,
   LuSeg_RGB's depth encoder/decoder), so the released checkpoint's unused keys (deconv*_depth, fusion*)
   are skipped by `luseg import-weights` (`LUSEG_REFERENCE`; every used key must match, strictly);
-- ignore index 255 in the loss (§11.1) instead of the reference's −1;
+- ignore index 255 in the loss instead of the reference's −1;
 - the teacher runs under no_grad and only when training with λ > 0 (the reference runs it without
-  no_grad, so gradients pile up in its unused .grad buffers; its weights never change either way, §2.2);
+  no_grad, so gradients pile up in its unused .grad buffers; its weights never change either way);
 - the Stage I encoder taps only are computed for the teacher (its decoder output is never used);
-- `logits_bn_relu` (default True = reference) switches off the BN+ReLU on the logits (§1.4, §11.3);
-- `stage2_rgb_init='stage1'` (§11.6) copies the trained Stage I RGB encoder into the Stage II one;
+- `logits_bn_relu` (default True = reference) switches off the BN+ReLU on the logits;
+- `stage2_rgb_init='stage1'` copies the trained Stage I RGB encoder into the Stage II one;
 - other widths than ResNet-152 keep the same rules: decoder stage k outputs the width of skip k, and
   the stem skip conv is 64→128 at every depth.
 """
@@ -50,7 +48,7 @@ from luseg.nn.blocks import UpBlock, check_input_size, conv3x3
 from luseg.nn.resnet import attach_encoder, build_resnet, encode, out_channels
 from luseg.nn.weights import ReferenceCheckpoint, load_state, read_state_dict
 
-STEM_SKIP_WIDTH = 128  # the stem skip conv 64→128 and the width after up-block 2 (spec luseg.md §1.5)
+STEM_SKIP_WIDTH = 128  # the stem skip conv 64→128 and the width after up-block 2 (as the reference)
 TEACHER_MISSING = (
     "luseg Stage II needs a Stage I teacher: pass teacher_checkpoint (a luseg_rgb state_dict file)"
 )
@@ -76,7 +74,7 @@ LUSEG_RGB_REFERENCE = ReferenceCheckpoint(
 
 @dataclass(frozen=True)
 class DecoderOptions:
-    """Project switches of the LuSeg networks (issue 11); the defaults are the reference.
+    """Project switches of the LuSeg networks; the defaults are the reference.
 
     stem_skip_width: width of the stem skip conv and of the last decoder stage (reference 128 at every
         depth; a ResNet-18 encoder's layer1 is only 64 wide, so the cpu recipes scale it to 32, which
@@ -120,7 +118,7 @@ class DecoderOptions:
 
 
 class _ConcatSkipNet(nn.Module):
-    """ResNet encoder(s) for `modalities` + one five-block decoder with concatenated skips (§1.5)."""
+    """ResNet encoder(s) for `modalities` + one five-block decoder with concatenated skips."""
 
     option_keys = tuple(f.name for f in fields(DecoderOptions))  # what `**options` takes (the config schema)
 
@@ -212,7 +210,7 @@ class _ConcatSkipNet(nn.Module):
 
 
 class _SingleModalityNet(_ConcatSkipNet):
-    """One encoder (`modality`) + the concatenated-skip decoder; Lovász-Softmax loss (§1.5, §3)."""
+    """One encoder (`modality`) + the concatenated-skip decoder; Lovász-Softmax loss."""
 
     modality = "rgb"
 
@@ -244,7 +242,7 @@ class _SingleModalityNet(_ConcatSkipNet):
 
 @register_model("luseg_rgb", label="RGB only (LuSeg Stage I)", order=50, reference=LUSEG_RGB_REFERENCE)
 class LusegRGB(_SingleModalityNet):
-    """Stage I (reference LuSeg_RGB, spec luseg.md §1.5): RGB only, Lovász-Softmax loss (§3)."""
+    """Stage I (reference LuSeg_RGB): RGB only, Lovász-Softmax loss."""
 
     modality = "rgb"
 
@@ -260,7 +258,7 @@ class LusegDepth(_SingleModalityNet):
 
 
 def load_teacher(path: str | Path, encoder_depth: int, num_classes: int) -> LusegRGB:
-    """The frozen Stage I network from a luseg_rgb state_dict file: eval mode, no gradients (§2.2)."""
+    """The frozen Stage I network from a luseg_rgb state_dict file: eval mode, no gradients."""
     state = read_state_dict(path, "Stage I teacher checkpoint")
     # The decoder switches of the Stage I run, read from its keys and shapes (only the encoder is used).
     head_bn = "deconv1_rgb.transbn.weight" in state
@@ -280,7 +278,7 @@ def load_teacher(path: str | Path, encoder_depth: int, num_classes: int) -> Luse
 
 @register_model("luseg", label="LuSeg", order=40, teacher="luseg_rgb", reference=LUSEG_REFERENCE)
 class Luseg(_ConcatSkipNet):
-    """Stage II = the final LuSeg (reference LuSeg_S, spec luseg.md §1.5–1.6, §2, §3).
+    """Stage II = the final LuSeg (reference LuSeg_S).
 
     forward(batch) → {"logits", "feat_rgb", "feat_depth"} (+ "feat_teacher" when training with λ > 0);
     features are the flattened layer4 maps [B, C·h·w]. loss → {"total", "lovasz", "contrastive"}.
@@ -389,7 +387,7 @@ class Luseg(_ConcatSkipNet):
         return out
 
     def fuse_bottleneck(self, rgb: Tensor, depth: Tensor) -> Tensor:
-        """The bottleneck fusion: element-wise sum of the two layer4 maps (spec §1.6). Variants override it."""
+        """The bottleneck fusion: element-wise sum of the two layer4 maps, as the reference. Variants override it."""
         return rgb + depth
 
     def loss(self, outputs: Mapping[str, Tensor], batch: Mapping[str, Any]) -> dict[str, Tensor]:

@@ -1,6 +1,6 @@
 """Example fusion variant (not in the paper): LuSeg Stage II with a learned gate at the bottleneck.
 
-The reference fuses the two layer4 maps by a plain sum (spec luseg.md §1.6). Here a 1×1 convolution over
+The reference fuses the two layer4 maps by a plain sum. Here a 1×1 convolution over
 both maps predicts a per-pixel, per-channel gate g and the bottleneck becomes 2·(g·rgb + (1−g)·depth).
 The gate starts at exactly 0.5 (zero-initialised conv), so an untrained `luseg_gated` equals `luseg`;
 training decides how much each modality contributes where. Everything else — encoders, decoder, the

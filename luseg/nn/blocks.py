@@ -1,4 +1,4 @@
-"""Decoder building blocks shared by LuSeg and InconSeg (spec luseg.md §1.3, baselines.md §1.2).
+"""Decoder building blocks shared by LuSeg and InconSeg.
 
 `UpBlock` is the reference class `upbolckV1` (sic) of nubot-nudt/LuSeg and lab-sun/InconSeg, with the
 reference module names (conv1/bn1 … transconv/transbn, se.fc1/se.bn1/se.fc2) so released checkpoints
@@ -47,7 +47,7 @@ class SqueezeExcite(nn.Module):
     """Reference class SE_fz: avg-pool → Linear(c→c/2) → BatchNorm1d → ReLU → Linear(c/2→c) → sigmoid → scale.
 
     BatchNorm1d in training mode needs more than one sample, so a training batch of 1 is refused here
-    with a readable error rather than torch's generic one (spec luseg.md §1.3, §9.2).
+    with a readable error rather than torch's generic one (the reference has the same limit).
     """
 
     def __init__(self, channels: int) -> None:
@@ -63,7 +63,7 @@ class SqueezeExcite(nn.Module):
         if self.training and x.shape[0] < 2:
             raise LusegError(
                 "training batch size must be at least 2: the decoder's squeeze-excitation BatchNorm1d "
-                "needs more than one sample (reference quirk, spec luseg.md §1.3)"
+                "needs more than one sample (a quirk of the reference decoder)"
             )
         w = x.mean(dim=(2, 3))
         w = self.sigmoid(self.fc2(self.relu(self.bn1(self.fc1(w)))))
@@ -71,13 +71,14 @@ class SqueezeExcite(nn.Module):
 
 
 class UpBlock(nn.Module):
-    """Reference upbolckV1: [B, cin, h, w] → [B, cout, 2h, 2w] (spec luseg.md §1.3).
+    """Reference upbolckV1: [B, cin, h, w] → [B, cout, 2h, 2w].
 
     Main path 3×(conv3×3 + bias → BN → ReLU) to m = cin/2 channels, plus a 1×1 shortcut (conv + bias →
     BN → ReLU), summed, squeeze-excitation, then ConvTranspose2d(k2, s2, no bias) → BN → ReLU.
     `bn_relu_out=False` drops the final BN and ReLU (used for the classification head when the
-    reference's non-negative "logits" quirk is switched off, spec luseg.md §1.4, §11.3).
-    Project switches (issue 11), both off in the reference: `bias=True` gives the transposed conv a bias
+    reference's non-negative "logits" quirk is switched off: the reference head ends in BN + ReLU, so its
+    logits are ≥ 0).
+    Project switches, both off in the reference: `bias=True` gives the transposed conv a bias
     (without BN after it, a head without bias cannot learn class priors); `icnr=True` starts the four
     taps of the 2×2 stride-2 kernel equal (ICNR, Aitken et al. 2017), so at init the block is nearest
     upsampling of a 1×1 conv instead of four unrelated kernels that paint a checkerboard.

@@ -1,10 +1,10 @@
-"""SegFormer Mix Transformer (MiT) encoder, variants B0–B5 (Xie et al. 2021; spec baselines.md §2.1).
+"""SegFormer Mix Transformer (MiT) encoder, variants B0–B5 (Xie et al. 2021).
 
 Shared building block: PotCrackSeg runs two of these (RGB and depth); a new fusion variant can reuse it.
 `build_mit(variant)` returns a `MixTransformer` whose `forward(x)` gives the four stage maps at 1/4, 1/8,
 1/16 and 1/32 of the input (B×C_i×H_i×W_i).
 
-Structure per stage i (spec §2.1): overlapping patch embedding (conv 7×7/4 pad 3 at stage 1, conv 3×3/2
+Structure per stage i, as SegFormer: overlapping patch embedding (conv 7×7/4 pad 3 at stage 1, conv 3×3/2
 pad 1 after, each + LayerNorm eps 1e-5) → `depths[i]` pre-norm blocks (LayerNorm eps 1e-6; efficient
 self-attention whose keys/values come from a map reduced by a R×R/R conv + LayerNorm eps 1e-5 when R > 1;
 Mix-FFN Linear → depthwise 3×3 conv → GELU → Linear; stochastic depth on both residual branches) →
@@ -45,7 +45,7 @@ class MitConfig:
 
 
 _WIDE = (64, 128, 320, 512)
-# Spec §2.1 table (SegFormer B0–B5); "tiny" is this project's CPU/CI variant, not a paper variant.
+# The SegFormer paper's B0–B5 widths and depths; "tiny" is this project's CPU/CI variant, not a paper variant.
 MIT_VARIANTS: dict[str, MitConfig] = {
     "b0": MitConfig((32, 64, 160, 256), (2, 2, 2, 2)),
     "b1": MitConfig(_WIDE, (2, 2, 2, 2)),
@@ -90,7 +90,7 @@ class OverlapPatchEmbed(nn.Module):
 
 
 class EfficientSelfAttention(nn.Module):
-    """Multi-head attention whose keys/values come from a grid reduced R× per side (spec §2.1)."""
+    """Multi-head attention whose keys/values come from a grid reduced R× per side."""
 
     def __init__(self, dim: int, num_heads: int, sr_ratio: int) -> None:
         super().__init__()
@@ -205,7 +205,7 @@ class MixTransformer(nn.Module):
 
 
 def _init_weights(m: nn.Module) -> None:
-    """Random init of spec §2.1: trunc-normal 0.02 Linear, LayerNorm (1, 0), conv normal(0, √(2/fan_out))."""
+    """SegFormer's random init: trunc-normal 0.02 Linear, LayerNorm (1, 0), conv normal(0, √(2/fan_out))."""
     if isinstance(m, nn.Linear):
         nn.init.trunc_normal_(m.weight, std=0.02)
         if m.bias is not None:
@@ -260,7 +260,7 @@ def build_mit(
     """An MiT encoder by name (`b0`…`b5`, or the non-paper `tiny`), optionally with widths etc. overridden.
 
     `drop_path_rates` (one list per stage) replaces the linear 0…`drop_path_rate` schedule, e.g. for
-    PotCrackSeg's constant stage-2 rate (spec §2.1). `pretrained` is a local `mit_bX.pth` path.
+    PotCrackSeg's constant stage-2 rate. `pretrained` is a local `mit_bX.pth` path.
     """
     cfg = mit_config(variant, **overrides)
     rates = (

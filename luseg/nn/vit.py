@@ -1,7 +1,7 @@
-"""Plain Vision Transformer (ViT-Ti/S/B/L, patch 16) with hooks for DPT-style decoders (spec baselines.md §3.2, §3.10).
+"""Plain Vision Transformer (ViT-Ti/S/B/L, patch 16) with hooks for DPT-style decoders.
 
 Shared building block: CLFT reads four intermediate token maps from it; a new fusion variant can reuse it.
-Architecture as timm's `vit_*_patch16_384` (spec §3.10): Conv2d patch embedding (kernel = stride = 16, bias),
+Architecture as timm's `vit_*_patch16_384`: Conv2d patch embedding (kernel = stride = 16, bias),
 a learned class token prepended, a learned position embedding added after prepending (it covers the cls
 position), pre-norm blocks x += Attn(LN(x)); x += MLP(LN(x)) with LayerNorm eps 1e-6, one qkv Linear with
 bias, exact-erf GELU, no dropout, no LayerScale.
@@ -12,7 +12,7 @@ antialiasing in float32, the cls entry kept apart (timm's `resample_abs_pos_embe
 embedding is used as is.
 
 `forward_tokens(x, hooks)` returns the raw outputs of the hooked blocks, B×(1+h·w)×D with the cls token
-first, before any final norm (spec §3.2: what CLFT's forward hooks store). The final LayerNorm and the
+first, before any final norm (what CLFT's forward hooks store). The final LayerNorm and the
 1000-class head of a timm checkpoint are never used by the hooks, so they are not built here; a timm
 state_dict loads with `norm.*` / `head.*` dropped and its position embedding resampled to `img_size` if
 its grid differs. Weights only from a local file.
@@ -53,14 +53,14 @@ VIT_VARIANTS: dict[str, VitConfig] = {
 
 
 def default_hooks(depth: int) -> tuple[int, ...]:
-    """Hooks at the end of each quarter of the blocks: 2/5/8/11 for 12 blocks, 5/11/17/23 for 24 (spec §3.2)."""
+    """Hooks at the end of each quarter of the blocks: 2/5/8/11 for 12 blocks, 5/11/17/23 for 24 (as CLFT)."""
     if depth < 4:
         raise LusegError(f"ViT: DPT-style hooks need at least 4 blocks (got {depth})")
     return tuple((depth * q) // 4 - 1 for q in (1, 2, 3, 4))
 
 
 def resample_pos_embed(pos: Tensor, old_grid: tuple[int, int], new_grid: tuple[int, int]) -> Tensor:
-    """[1, 1+h·w, D] → [1, 1+h'·w', D]: bicubic, antialiased, float32, cls entry untouched (spec §3.10)."""
+    """[1, 1+h·w, D] → [1, 1+h'·w', D]: bicubic, antialiased, float32, cls entry untouched (as timm)."""
     if tuple(old_grid) == tuple(new_grid):
         return pos
     cls, grid = pos[:, :1], pos[:, 1:]
@@ -146,7 +146,7 @@ class VisionTransformer(nn.Module):
         self._init_weights()
 
     def _init_weights(self) -> None:
-        """timm's default ("") init (spec §3.10); the patch conv keeps PyTorch's default."""
+        """timm's default ("") init; the patch conv keeps PyTorch's default."""
         nn.init.trunc_normal_(self.pos_embed, std=0.02)
         nn.init.normal_(self.cls_token, std=1e-6)
         for m in self.blocks.modules():

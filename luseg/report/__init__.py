@@ -1,4 +1,4 @@
-"""Reports: the paper's Tables I–V rebuilt from run artefacts (DESIGN §3.8, tooling spec §5.3).
+"""Reports: the paper's Tables I–V rebuilt from run artefacts.
 
 Every number comes from files under the runs folder: the confusion counts `eval/test_counts.npz`,
 `config.yaml`, `env.json`, `metrics.jsonl` and `luseg bench` JSON files; the paper's own numbers

@@ -1,4 +1,4 @@
-"""Finding the finished runs of a runs folder and grouping them into table rows (DESIGN §3.6, §3.8).
+"""Finding the finished runs of a runs folder and grouping them into table rows.
 
 Rows and labels come from the sweep manifests `<runs>/<sweep>/sweep-<profile>.json`
 (luseg.experiment.sweep); without a manifest, every finished run of the folder named like the table is

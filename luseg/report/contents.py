@@ -1,7 +1,7 @@
 """What the report holds: the paper's five tables, their titles, and the metric columns they show.
 
 The tables follow the LuSeg paper (IROS 2025): I main results, II per scene, III NPO, IV ablation with
-runtime, V runtime (DESIGN §3.8). Metric keys are those of `luseg.metrics.compute_metrics` (DESIGN §3.2).
+runtime, V runtime. Metric keys are those of `luseg.metrics.compute_metrics`.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Each table states its profile, dataset (the simulator's LunarSeg-sim with its generator record, or the
 real release), inputs (depth encoding, size, label clearance), seeds, training hardware, date, averaging
-and model selection (DESIGN §3.8). Everything is read from the runs' config.yaml, env.json and
+and model selection. Everything is read from the runs' config.yaml, env.json and
 eval/test.json and the sweep manifest; the date comes from env.json (or `--timestamp`), never the clock.
 """
 

@@ -1,7 +1,7 @@
 """Table II: the main sweep's methods per scene (HF / HR / LF / LR), no retraining.
 
 Per-scene metrics come from each run's per-scene confusion matrices, `eval/test_counts.npz` keyed by
-scene (DESIGN §3.2: they sum to the split's matrix), recomputed by `RunInfo.metrics(scene)`. Scenes are
+scene (they sum to the split's matrix), recomputed by `RunInfo.metrics(scene)`. Scenes are
 listed in the order the sweep manifest declares, then any other scene the counts hold. `epochs` is the
 method's mean number of trained epochs (`luseg.report.training_length`), the same in every scene.
 """

@@ -1,9 +1,9 @@
-"""The training checkpoints of a run folder: `last.pt` (to resume) and `best.pt` (DESIGN §3.6).
+"""The training checkpoints of a run folder: `last.pt` (to resume) and `best.pt`.
 
 `last.pt` always holds the state at the end of the last completed epoch: the model, optimizer,
 scheduler and GradScaler state dicts, every rank's RNG streams, and the loop counters (`TrainState`).
-`best.pt` holds the weights of the epoch with the best *validation* mIoU (never the test split,
-luseg.md §11.4). Both are written atomically by rank 0 and load with `weights_only=True`.
+`best.pt` holds the weights of the epoch with the best *validation* mIoU (never the test split).
+Both are written atomically by rank 0 and load with `weights_only=True`.
 """
 
 from __future__ import annotations

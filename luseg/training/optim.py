@@ -1,4 +1,4 @@
-"""Optimizers with parameter groups, and learning-rate schedules (issue 4 item 5; specs/luseg.md §4.1).
+"""Optimizers with parameter groups, and learning-rate schedules.
 
 Config (the `train:` section of a resolved config):
 ```

@@ -3,7 +3,7 @@
 A checkpoint carries each rank's RNG streams (`rng_state` / `set_rng_state`, as tensors and numbers so
 that it loads with `weights_only=True`); the data order and augmentation are functions of (seed, epoch)
 (luseg.data.loader). Deterministic kernels and a fixed intra-op thread count do the rest: on CPU a
-resumed run ends bitwise equal to an uninterrupted one (tooling spec §5.3, docs/reproducibility.md).
+resumed run ends bitwise equal to an uninterrupted one (docs/reproducibility.md).
 """
 
 from __future__ import annotations
@@ -56,7 +56,7 @@ def set_rng_state(state: Mapping[str, Any]) -> None:
 
 
 def configure_determinism(deterministic: bool, device: torch.device) -> None:
-    """torch.use_deterministic_algorithms + cuDNN flags (tooling spec §5.3).
+    """torch.use_deterministic_algorithms + cuDNN flags (docs/reproducibility.md).
 
     On CUDA a few kernels (e.g. bilinear upsampling backward) have no deterministic version, so there
     the flag warns instead of failing; on CPU it is strict. Everything is recorded in env.json.

@@ -1,5 +1,6 @@
 """The files a training run writes beside its checkpoints: config.yaml and env.json at the start,
-timing.json at the end, and the `--force` wipe (DESIGN §3.6). Rank 0 writes; the others return.
+timing.json at the end, and the `--force` wipe (run folder layout: luseg.runs).
+Rank 0 writes; the others return.
 """
 
 from __future__ import annotations

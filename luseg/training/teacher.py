@@ -1,4 +1,4 @@
-"""The Stage I teacher of a Stage II run (specs/luseg.md §3; DESIGN §3.5).
+"""The Stage I teacher of a Stage II run.
 
 A Stage II model (LuSeg: `model.teacher_checkpoint` present and empty) distils from a trained Stage I
 network. Either the user names a finished run (`--teacher RUN`: `teacher_from_run`, its run id becomes

@@ -1,10 +1,10 @@
-"""The generic trainer: `luseg train` (issue 4 items 5-6, 8; DESIGN §3.5-3.6).
+"""The generic trainer: `luseg train`.
 
 One loop for every registered model. A model gives `forward(batch) -> dict` (with "logits") and
 `loss(outputs, batch) -> dict` (with "total" and one entry per term); the trainer needs nothing else,
 so the baselines train here unchanged. Per epoch: train (progress bar with the loss terms, lr, ETA),
-validate on the *validation* split (obstacle mIoU), keep `best.pt` by that mIoU (never the test split,
-luseg.md §11.4), append a line to metrics.jsonl, save `last.pt`. At the end: timing.json, the test
+validate on the *validation* split (obstacle mIoU), keep `best.pt` by that mIoU (never the test split),
+append a line to metrics.jsonl, save `last.pt`. At the end: timing.json, the test
 evaluation from `best.pt` (`eval.test_after_train`, default on), then DONE.
 
 Resume is per epoch: rerunning the same command on the same run folder continues from `last.pt`
