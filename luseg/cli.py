@@ -84,12 +84,27 @@ def build_parser(providers: Sequence[str] = PROVIDERS) -> argparse.ArgumentParse
 
 
 def check_names(args: argparse.Namespace) -> None:
-    """Refuse a path given where an option names a config (`NAMED_OPTIONS`): one line, exit 2."""
+    """Refuse a path given where an option names a config (`NAMED_OPTIONS`): one line, exit 2.
+
+    Only the names are checked: `luseg bench --model 'luseg[model.contrastive_weight=0.0]'` carries
+    per-model overrides in brackets, whose values (and bracket errors) are the command's own business.
+    """
     for dest in NAMED_OPTIONS:
         value = getattr(args, dest, None)
         if isinstance(value, str):
-            for part in value.split(","):
-                check_name(part.strip(), f"--{dest}")
+            for part in _top_level_parts(value):
+                check_name(part.split("[", 1)[0].strip(), f"--{dest}")
+
+
+def _top_level_parts(value: str) -> list[str]:
+    """`value` split at the commas outside brackets ("a,b[x=1,y=2]" -> ["a", "b[x=1,y=2]"])."""
+    parts, depth, start = [], 0, 0
+    for i, char in enumerate(value):
+        depth += {"[": 1, "]": -1}.get(char, 0)
+        if char == "," and depth <= 0:
+            parts.append(value[start:i])
+            start = i + 1
+    return [*parts, value[start:]]
 
 
 def interrupted(args: argparse.Namespace, err: KeyboardInterrupt) -> str:

@@ -314,6 +314,8 @@ def test_config_names_that_are_paths_are_refused_in_one_line(setup, tmp_path, ca
         (["reproduce", "--profile", "/tmp/x"], "--profile '/tmp/x': expected a name"),
         (["train", "--model", "../models/orch", "--out", str(tmp_path / "r")], "--model '../models/orch'"),
         (["params", ".hidden"], "--model '.hidden': expected a name"),
+        # bench's per-model overrides in brackets: the name before them is checked, commas inside are not splits
+        (["bench", "--model", "luseg,../x[model.contrastive_weight=0.0]"], "--model '../x': expected a name"),
     ])  # fmt: skip
     assert not runs.exists() and not (tmp_path / "r").exists()
     with pytest.raises(LusegError, match=r"model config '\.\./x': expected a name"):
