@@ -38,6 +38,7 @@ from typing import Any
 
 import yaml
 
+from luseg.atomic import read_text
 from luseg.config_schema import check_config, check_keys
 from luseg.errors import LusegError
 
@@ -48,11 +49,10 @@ EXPERIMENTS = Path(os.environ.get("LUSEG_EXPERIMENTS") or Path(__file__).resolve
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
     path = Path(path)
+    if not path.is_file():
+        raise LusegError(f"{path}: config file not found")
     try:
-        with path.open() as f:
-            data = yaml.safe_load(f)
-    except FileNotFoundError:
-        raise LusegError(f"{path}: config file not found") from None
+        data = yaml.safe_load(read_text(path))  # a non-UTF-8 file is one line naming it
     except yaml.YAMLError as err:
         raise LusegError(f"{path}: invalid YAML ({str(err).splitlines()[0]})") from None
     if data is None:

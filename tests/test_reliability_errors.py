@@ -266,3 +266,23 @@ def test_report_flags_rows_with_mixed_thread_counts(runs, tmp_path):
     line = next(x for x in text.splitlines() if x.startswith("- Threads:"))
     assert line.startswith("- Threads: mixed (1 and 2) — the rows were trained with different thread counts")
     assert "InconSeg 1 and 2" in line and "PotCrackSeg 2" in line
+
+
+def test_a_non_utf8_experiment_yaml_is_one_line(tmp_path):
+    from luseg.config import load_yaml
+
+    path = tmp_path / "recipe.yaml"
+    path.write_bytes(b"train: {epochs: 3}\n# caf\xe9\n")
+    with pytest.raises(LusegError, match=r"recipe\.yaml: not UTF-8 text \(byte 0xe9"):
+        load_yaml(path)
+    with pytest.raises(LusegError, match="config file not found"):
+        load_yaml(tmp_path / "missing.yaml")
+
+
+def test_nothing_trains_on_an_unfinished_simulation(tmp_path):
+    from luseg.data import build_dataset
+    from luseg.data.files import SIM_MANIFEST
+
+    (tmp_path / SIM_MANIFEST).write_text("{}")  # the simulator's file list, and no simulate.json yet
+    with pytest.raises(LusegError, match=r"an unfinished simulation \(no simulate\.json yet\)"):
+        build_dataset({"dataset": "lunarseg", "root": str(tmp_path)}, "train", train=True)

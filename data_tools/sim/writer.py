@@ -26,11 +26,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from luseg.data.files import SIM_DONE, SIM_MANIFEST
 from luseg.errors import LusegError
 
-MANIFEST = "simulate-manifest.json"
+MANIFEST = SIM_MANIFEST
 MANIFEST_SCHEMA = "luseg.simulate-manifest/1"
-DONE_FILE = "simulate.json"  # the completion marker: written last (data_tools.sim.simulate)
+DONE_FILE = SIM_DONE  # the completion marker: written last (data_tools.sim.simulate)
 
 SUBDIRS = ("image", "depth", "label", "meta")
 SPLITS = ("train", "validation", "test")

@@ -24,6 +24,7 @@ from typing import Any
 
 from luseg.data.base import RGBDDataset
 from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
+from luseg.data.files import SIM_DONE, simulation_incomplete
 from luseg.data.lunarseg import LunarSeg
 from luseg.data.npo import NPO
 from luseg.data.sample import ItemRecipe
@@ -55,6 +56,11 @@ def build_dataset(data_cfg: Mapping[str, Any], split: str, train: bool, *, seed:
     layout = layout_of(data_cfg)
     if not data_cfg.get("root"):
         raise LusegError("data.root: missing (the dataset folder)")
+    if simulation_incomplete(data_cfg["root"]):
+        raise LusegError(
+            f"data.root {data_cfg['root']}: an unfinished simulation (no {SIM_DONE} yet): nothing trains or "
+            "evaluates on it; rerun the `luseg simulate` that made it (it finishes the folder)"
+        )
     return layout(
         data_cfg["root"],
         split,

@@ -23,6 +23,18 @@ import numpy as np
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import DatasetError
 
+# A simulated dataset folder: `luseg simulate` writes the list of its files first and its record (the
+# completion marker) last, so a folder with the list but no record is being written or was cut short.
+SIM_MANIFEST = "simulate-manifest.json"
+SIM_DONE = "simulate.json"
+
+
+def simulation_incomplete(root: str | Path) -> bool:
+    """True for a folder a simulation is still writing or never finished (nothing may train on it)."""
+    root = Path(root)
+    return (root / SIM_MANIFEST).is_file() and not (root / SIM_DONE).is_file()
+
+
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 # PNG colour types (IHDR byte 9), for readable messages.
 _COLOUR_TYPES = {0: "grayscale", 2: "RGB", 3: "palette", 4: "grayscale+alpha", 6: "RGBA"}

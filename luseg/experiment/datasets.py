@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from luseg.config import EXPERIMENTS, load_yaml
+from luseg.data.files import SIM_DONE, SIM_MANIFEST, simulation_incomplete  # noqa: F401 (re-exported)
 from luseg.errors import LusegError
 from luseg.experiment.locks import dataset_lock, lock_or_wait
 from luseg.experiment.spec import check_keys, fail
@@ -38,10 +39,6 @@ DATASET_KEYS = {"name", "release", "layout", "description", "scenes", "profiles"
 # `luseg simulate` writes simulate.json (data_tools/sim/simulate.py): deterministic, no timestamps.
 META_FILES = ("simulate.json", "meta/dataset.json", "dataset.json")
 SIMULATOR = "data_tools.sim.simulate"
-# What `luseg simulate` writes first (the list of its files) and last (its record: the completion
-# marker); data_tools.sim.writer names them too (luseg reaches the simulator only as a plug-in).
-SIM_MANIFEST = "simulate-manifest.json"
-SIM_DONE = "simulate.json"
 # `simulate:` keys are `luseg simulate` flags; these are spelled differently as simulate() parameters.
 SIMULATE_PARAMETERS = {"scenes": "scene_list", "clearance_m": "clearance"}
 
@@ -128,7 +125,7 @@ def dataset_state(root: str | Path) -> str:
     root = Path(root)
     if not root.is_dir() or not any(root.iterdir()):
         return "absent"
-    if (root / SIM_MANIFEST).is_file() and not (root / SIM_DONE).is_file():
+    if simulation_incomplete(root):
         return "incomplete"
     return "ready"
 
