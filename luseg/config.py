@@ -28,9 +28,6 @@ key) and any value of the wrong type, before a command writes anything.
 
 from __future__ import annotations
 
-import copy
-import hashlib
-import json
 import os
 from collections.abc import Iterable, Mapping
 from pathlib import Path
@@ -38,57 +35,13 @@ from typing import Any
 
 import yaml
 
-from luseg.atomic import read_text
 from luseg.config_schema import check_config, check_keys
 from luseg.errors import LusegError
+from luseg.yamlfile import expand_dotted, load_yaml, merge, stable_hash  # noqa: F401 (re-exported)
 
 # The experiment YAMLs: the repository's experiments/ in a checkout (luseg/experiments links to it), the
 # copy inside the package after a non-editable install; LUSEG_EXPERIMENTS names another folder.
 EXPERIMENTS = Path(os.environ.get("LUSEG_EXPERIMENTS") or Path(__file__).resolve().parent / "experiments")
-
-
-def load_yaml(path: str | Path) -> dict[str, Any]:
-    path = Path(path)
-    if not path.is_file():
-        raise LusegError(f"{path}: config file not found")
-    try:
-        data = yaml.safe_load(read_text(path))  # a non-UTF-8 file is one line naming it
-    except yaml.YAMLError as err:
-        raise LusegError(f"{path}: invalid YAML ({str(err).splitlines()[0]})") from None
-    if data is None:
-        return {}
-    if not isinstance(data, dict):
-        raise LusegError(f"{path}: expected a mapping at the top level")
-    return data
-
-
-def expand_dotted(d: Mapping[str, Any]) -> dict[str, Any]:
-    """{'a.b': 1} -> {'a': {'b': 1}}, recursively."""
-    out: dict[str, Any] = {}
-    for key, value in d.items():
-        value = expand_dotted(value) if isinstance(value, Mapping) else value
-        *parents, leaf = str(key).split(".")
-        node = out
-        for p in parents:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise LusegError(f"config key {key!r} conflicts with a non-mapping value")
-        if isinstance(value, dict) and isinstance(node.get(leaf), dict):
-            node[leaf] = merge(node[leaf], value)
-        else:
-            node[leaf] = value
-    return out
-
-
-def merge(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, Any]:
-    """Deep merge: mappings merge key by key, anything else in `override` replaces."""
-    out = copy.deepcopy(dict(base))
-    for key, value in expand_dotted(override).items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = merge(out[key], value)
-        else:
-            out[key] = copy.deepcopy(value)
-    return out
 
 
 def parse_overrides(items: Iterable[str]) -> dict[str, Any]:
@@ -167,8 +120,7 @@ def resolve(
 
 def config_hash(cfg: Mapping[str, Any], length: int = 10) -> str:
     """Short stable hash of a resolved config (sorted-key JSON), the basis of run ids."""
-    text = json.dumps(cfg, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(text.encode()).hexdigest()[:length]
+    return stable_hash(cfg, length)
 
 
 def dump_yaml(cfg: Mapping[str, Any]) -> str:

@@ -19,7 +19,7 @@ NEVER = {"luseg": {"baselines", "data_tools"}, "baselines": {"data_tools"}}
 # Bottom-up. A unit of `luseg` is a top-level module (`luseg/metrics.py`) or a sub-package (`luseg/training/`);
 # `baselines` is one unit; `data_tools` is two: the simulator (`data_tools.sim`) and the tools around it.
 LAYERS = (
-    "errors", "__init__", "atomic", "plugins", "hardware",   # foundation: no project imports but these
+    "errors", "__init__", "atomic", "yamlfile", "plugins", "hardware",  # foundation: imports only these
     "data",                                                   # the dataset item, layout (needs no losses, metrics)
     "data_tools.sim",                                         # the simulator: foundation + luseg.data only
     "losses", "metrics", "bootstrap", "nn",                   # losses, metric keys, backbones

@@ -1,54 +1,30 @@
-"""The simulator below `luseg.config`: its own YAML reading, merging and hashing agree with the config
-layer's, and the dataset folder's lock it no longer imports is the one its caller passes in."""
+"""The simulator below `luseg.config`: it reads its presets with the foundation's YAML reader (the one the
+configs use), and the dataset folder's lock it no longer imports is the one its caller passes in."""
 
 import contextlib
 from pathlib import Path
 
 import pytest
 
-from data_tools.sim import yamlfile
+from data_tools.sim import scenes
 from data_tools.sim.simulate import simulate
-from luseg import config
+from luseg import config, yamlfile
 from luseg.errors import LusegError
 
-BASE = {"defaults": {"mix": {"HF": 1, "LR": 2}, "camera": {"width": 640}}, "families": {"HF": {"a": [1, 2]}}}
-OVERRIDES = [
-    {"defaults.mix.HF": 3},
-    {"defaults": {"camera": {"width": 96, "height": 64}}},
-    {"families": {"HF": {"a": 5}}, "new": None},
-]
 
-
-@pytest.mark.parametrize("override", OVERRIDES)
-def test_merge_and_hash_agree_with_the_config_layer(override):
-    merged = yamlfile.merge(BASE, override)
-    assert merged == config.merge(BASE, override)
-    assert yamlfile.stable_hash(merged) == config.config_hash(merged)
-    assert yamlfile.stable_hash(merged, length=16) == config.config_hash(merged, length=16)
-
-
-def message(call, *args) -> str:
-    """The one-line error of `call(*args)` ("" when it returns)."""
-    try:
-        call(*args)
-    except LusegError as err:
-        return str(err)
-    return ""
-
-
-def test_a_dotted_key_against_a_value_is_the_same_error():
-    bad = {"a": 1, "a.b": 2}
-    assert message(yamlfile.merge, {}, bad) == message(config.merge, {}, bad) != ""
-
-
-@pytest.mark.parametrize("text", ["a: [1, 2\n", "- 1\n- 2\n", "", "a: {b: 1}\n", None])
-def test_load_yaml_agrees_with_the_config_layer(tmp_path, text):
-    path = tmp_path / "presets.yaml"
-    if text is not None:  # None: no file
-        path.write_text(text)
-    assert message(yamlfile.load_yaml, path) == message(config.load_yaml, path)
-    if not message(config.load_yaml, path):
-        assert yamlfile.load_yaml(path) == config.load_yaml(path)
+def test_presets_and_configs_share_one_reader_merge_and_hash():
+    assert scenes.load_yaml is config.load_yaml is yamlfile.load_yaml
+    assert scenes.merge is config.merge is yamlfile.merge
+    base = {"defaults": {"mix": {"HF": 1, "LR": 2}, "camera": {"width": 640}}}
+    merged = yamlfile.merge(base, {"defaults.mix.HF": 3, "defaults": {"camera": {"height": 64}}})
+    assert merged == {"defaults": {"mix": {"HF": 3, "LR": 2}, "camera": {"width": 640, "height": 64}}}
+    assert (
+        config.config_hash(merged)
+        == yamlfile.stable_hash(merged)
+        == yamlfile.stable_hash(dict(reversed(merged.items())))
+    )
+    with pytest.raises(LusegError, match="conflicts with a non-mapping value"):
+        yamlfile.merge({}, {"a": 1, "a.b": 2})
 
 
 def test_simulate_holds_the_lock_it_is_given(tmp_path, monkeypatch):

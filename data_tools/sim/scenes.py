@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from data_tools.sim.yamlfile import load_yaml, merge
 from luseg.errors import LusegError
+from luseg.yamlfile import load_yaml, merge
 
 PRESETS = Path(__file__).with_name("scenes.yaml")
 SECTIONS = (

@@ -27,8 +27,8 @@ from data_tools.sim import labels, scenes, writer
 from data_tools.sim import plan as planning
 from data_tools.sim.pipeline import DATASET, TerrainJob, finished_job
 from data_tools.sim.pool import run_jobs
-from data_tools.sim.yamlfile import stable_hash
 from luseg.errors import LusegError
+from luseg.yamlfile import stable_hash
 
 SIZE_RANGE = (16, 8192)  # pixels per side
 # `luseg.data.size` is imported where it is used: importing `luseg.data` loads torch, and a spawned pool worker
