@@ -42,6 +42,8 @@ Non-paper sizes for CPU/CI: `variant: tiny`, `vit_depth` < 12 (first blocks only
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -50,6 +52,7 @@ from torch import Tensor, nn
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
 from luseg.losses import segmentation_loss
+from luseg.models.options import make_options, option
 from luseg.models.registry import register_model
 from luseg.nn.vit import PATCH, VisionTransformer, build_vit, default_hooks
 from luseg.nn.weights import ReferenceCheckpoint, Rename
@@ -192,66 +195,73 @@ REFERENCE = ReferenceCheckpoint(
 )
 
 
-@register_model("clft", label="CLFT", order=20, reference=REFERENCE)
+@dataclass(frozen=True)
+class CLFTOptions:
+    """The `model:` keys of CLFT, their types and defaults (the reference's), declared once."""
+
+    variant: str = "base"
+    num_classes: int = option(NUM_CLASSES, lo=1)
+    class_weights: Sequence[float] | None = (1.0, 4.0, 10.0)
+    depth_input: str = "replicate"
+    fx: float = 320.0
+    fy: float = 320.0
+    cx: float = 320.0
+    cy: float = 240.0
+    intrinsics_size: Sequence[int] = (480, 640)
+    depth_mean: Sequence[float] | None = None
+    depth_std: Sequence[float] | None = None
+    rgb_norm: str = "half"
+    mode: str = "fusion"
+    as_coded: bool = False
+    vit_depth: int | None = None
+    hooks: Sequence[int] | None = None
+    resample_dim: int = 256
+    img_size: int | Sequence[int] = 384
+    pretrained: str | None = None
+    lovasz_weight: float = option(0.0, lo=0)
+
+
+@register_model("clft", label="CLFT", order=20, reference=REFERENCE, options=CLFTOptions)
 class CLFT(nn.Module):
     """CLFT-{tiny,small,base,large}; the paper's CLFT-Base is `variant: base`."""
 
-    def __init__(
-        self,
-        variant: str = "base",
-        num_classes: int = NUM_CLASSES,
-        class_weights: Sequence[float] | None = (1.0, 4.0, 10.0),
-        depth_input: str = "replicate",
-        fx: float = 320.0,
-        fy: float = 320.0,
-        cx: float = 320.0,
-        cy: float = 240.0,
-        intrinsics_size: Sequence[int] = (480, 640),
-        depth_mean: Sequence[float] | None = None,
-        depth_std: Sequence[float] | None = None,
-        rgb_norm: str = "half",
-        mode: str = "fusion",
-        as_coded: bool = False,
-        vit_depth: int | None = None,
-        hooks: Sequence[int] | None = None,
-        resample_dim: int = 256,
-        img_size: int | Sequence[int] = 384,
-        pretrained: str | None = None,
-        lovasz_weight: float = 0.0,
-    ) -> None:
+    def __init__(self, **values: Any) -> None:
         super().__init__()
-        self.lovasz_weight = float(lovasz_weight)  # project switch: + Lovász on the logits
-        if depth_input not in DEPTH_NORMS:
-            raise LusegError(f"clft: depth_input must be one of {list(DEPTH_NORMS)} (got {depth_input!r})")
-        if rgb_norm not in RGB_NORMS:
-            raise LusegError(f"clft: rgb_norm must be one of {list(RGB_NORMS)} (got {rgb_norm!r})")
-        if mode not in MODES:
-            raise LusegError(f"clft: mode must be one of {list(MODES)} (got {mode!r})")
-        if class_weights is not None and len(class_weights) != num_classes:
-            raise LusegError(f"clft: class_weights needs {num_classes} entries (got {list(class_weights)})")
+        o = make_options(CLFTOptions, "clft", values)
+        self.lovasz_weight = float(o.lovasz_weight)  # project switch: + Lovász on the logits
+        if o.depth_input not in DEPTH_NORMS:
+            raise LusegError(f"clft: depth_input must be one of {list(DEPTH_NORMS)} (got {o.depth_input!r})")
+        if o.rgb_norm not in RGB_NORMS:
+            raise LusegError(f"clft: rgb_norm must be one of {list(RGB_NORMS)} (got {o.rgb_norm!r})")
+        if o.mode not in MODES:
+            raise LusegError(f"clft: mode must be one of {list(MODES)} (got {o.mode!r})")
+        if o.class_weights is not None and len(o.class_weights) != o.num_classes:
+            raise LusegError(
+                f"clft: class_weights needs {o.num_classes} entries (got {list(o.class_weights)})"
+            )
         self.vit: VisionTransformer = build_vit(
-            variant, img_size=img_size, pretrained=pretrained, depth=vit_depth
+            o.variant, img_size=o.img_size, pretrained=o.pretrained, depth=o.vit_depth
         )
         self.hooks = (
-            tuple(int(h) for h in hooks) if hooks is not None else default_hooks(len(self.vit.blocks))
+            tuple(int(h) for h in o.hooks) if o.hooks is not None else default_hooks(len(self.vit.blocks))
         )
         if len(self.hooks) != 4:
             raise LusegError(f"clft: hooks needs 4 block indices (got {list(self.hooks)})")
         d = self.vit.embed_dim
-        self.reassembles_RGB = nn.ModuleList(Reassemble(d, resample_dim, s) for s in SCALES)
-        self.reassembles_XYZ = nn.ModuleList(Reassemble(d, resample_dim, s) for s in SCALES)
-        self.fusions = nn.ModuleList(Fusion(resample_dim) for _ in SCALES)
-        self.head_segmentation = HeadSeg(resample_dim, num_classes)
-        self.depth_input, self.mode, self.as_coded = depth_input, mode, bool(as_coded)
-        self.intrinsics = (float(fx), float(fy), float(cx), float(cy))
-        self.intrinsics_size = tuple(int(x) for x in intrinsics_size)
-        mean, std = RGB_NORMS[rgb_norm]
-        dmean, dstd = DEPTH_NORMS[depth_input]
+        self.reassembles_RGB = nn.ModuleList(Reassemble(d, o.resample_dim, s) for s in SCALES)
+        self.reassembles_XYZ = nn.ModuleList(Reassemble(d, o.resample_dim, s) for s in SCALES)
+        self.fusions = nn.ModuleList(Fusion(o.resample_dim) for _ in SCALES)
+        self.head_segmentation = HeadSeg(o.resample_dim, o.num_classes)
+        self.depth_input, self.mode, self.as_coded = o.depth_input, o.mode, bool(o.as_coded)
+        self.intrinsics = (float(o.fx), float(o.fy), float(o.cx), float(o.cy))
+        self.intrinsics_size = tuple(int(x) for x in o.intrinsics_size)
+        mean, std = RGB_NORMS[o.rgb_norm]
+        dmean, dstd = DEPTH_NORMS[o.depth_input]
         self._buffer("rgb_mean", mean)
         self._buffer("rgb_std", std)
-        self._buffer("depth_mean", dmean if depth_mean is None else depth_mean)
-        self._buffer("depth_std", dstd if depth_std is None else depth_std)
-        weights = torch.tensor([float(w) for w in class_weights]) if class_weights is not None else None
+        self._buffer("depth_mean", dmean if o.depth_mean is None else o.depth_mean)
+        self._buffer("depth_std", dstd if o.depth_std is None else o.depth_std)
+        weights = torch.tensor([float(w) for w in o.class_weights]) if o.class_weights is not None else None
         self.register_buffer("class_weights", weights, persistent=False)
 
     def _buffer(self, name: str, values: Sequence[float]) -> None:

@@ -34,7 +34,8 @@ Deviations:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, Literal
 
 import torch
 from torch import Tensor, nn
@@ -42,6 +43,7 @@ from torch import Tensor, nn
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
 from luseg.losses import cross_entropy, segmentation_loss
+from luseg.models.options import RESNET_DEPTHS, make_options, option
 from luseg.models.registry import register_model
 from luseg.nn.blocks import UpBlock, check_input_size, conv3x3
 from luseg.nn.resnet import attach_encoder, build_resnet, encode, out_channels
@@ -113,52 +115,57 @@ REFERENCE = ReferenceCheckpoint(
 )
 
 
-@register_model("inconseg", label="InconSeg", order=30, reference=REFERENCE)
+@dataclass(frozen=True)
+class InconSegOptions:
+    """The `model:` keys of InconSeg, their types and defaults (the reference's), declared once."""
+
+    encoder_depth: int = option(152, choices=RESNET_DEPTHS)
+    num_classes: int = option(NUM_CLASSES, lo=1)
+    pretrained: str | None = None
+    logits_bn_relu: bool = True
+    ignore_index: int = IGNORE_INDEX
+    stem_skip_width: int | None = option(None, lo=4)
+    encoder_width: float = option(1.0, lo=0, hi=1, lo_open=True)
+    upsample_init: Literal["default", "icnr"] = "default"
+    lovasz_weight: float = option(0.0, lo=0)
+    class_weights: list[float] | None = None
+
+
+@register_model("inconseg", label="InconSeg", order=30, reference=REFERENCE, options=InconSegOptions)
 class InconSeg(nn.Module):
     """Two encoders, two decoders, depth→RGB fusion in the decoder."""
 
-    def __init__(
-        self,
-        encoder_depth: int = 152,
-        num_classes: int = NUM_CLASSES,
-        pretrained: str | None = None,
-        logits_bn_relu: bool = True,
-        ignore_index: int = IGNORE_INDEX,
-        stem_skip_width: int | None = None,
-        encoder_width: float = 1.0,
-        upsample_init: str = "default",
-        lovasz_weight: float = 0.0,
-        class_weights: list[float] | None = None,
-    ) -> None:
+    def __init__(self, **values: Any) -> None:
         super().__init__()
+        o = make_options(InconSegOptions, "inconseg", values)
         # Project switches (defaults = reference): the stem skip / stage-2 width (128 at every
         # depth in the reference), a ResNet width multiplier (encoder_width < 1: no pretrained file), ICNR init of the stride-2 transposed convs, and a Lovász term and class
         # weights on the final map's CE (the reference's plain CE lets rare rocks vanish).
-        stem = stem_skip_width or STEM_SKIP_WIDTH
-        if upsample_init not in ("default", "icnr"):
-            raise LusegError(f"inconseg: upsample_init must be 'default' or 'icnr', got {upsample_init!r}")
-        if class_weights is not None and len(class_weights) != num_classes:
-            raise LusegError(f"inconseg: class_weights needs {num_classes} values, got {class_weights}")
-        self.lovasz_weight = float(lovasz_weight)
-        self.class_weights = None if class_weights is None else [float(w) for w in class_weights]
-        self.encoder_depth = encoder_depth
-        self.num_classes = num_classes
-        self.ignore_index = ignore_index
+        stem = o.stem_skip_width or STEM_SKIP_WIDTH
+        if o.upsample_init not in ("default", "icnr"):
+            raise LusegError(f"inconseg: upsample_init must be 'default' or 'icnr', got {o.upsample_init!r}")
+        if o.class_weights is not None and len(o.class_weights) != o.num_classes:
+            raise LusegError(f"inconseg: class_weights needs {o.num_classes} values, got {o.class_weights}")
+        self.lovasz_weight = float(o.lovasz_weight)
+        self.class_weights = None if o.class_weights is None else [float(w) for w in o.class_weights]
+        self.encoder_depth = o.encoder_depth
+        self.num_classes = o.num_classes
+        self.ignore_index = o.ignore_index
         self.pretrained_from: dict[str, str | None] = {}
-        c = out_channels(encoder_depth, encoder_width)
+        c = out_channels(o.encoder_depth, o.encoder_width)
         ins = (c[4], c[3], c[2], c[1], stem)
-        outs = (c[3], c[2], c[1], stem, num_classes)
+        outs = (c[3], c[2], c[1], stem, o.num_classes)
         for mod in ("depth", "rgb"):  # the reference runs the depth stream first
-            resnet = build_resnet(encoder_depth, 3 if mod == "rgb" else 1, pretrained, encoder_width)
+            resnet = build_resnet(o.encoder_depth, 3 if mod == "rgb" else 1, o.pretrained, o.encoder_width)
             attach_encoder(self, f"encoder_{mod}", resnet)
             self.pretrained_from[f"encoder_{mod}"] = resnet.pretrained_from
             self.add_module(f"skip_tranform_{mod}", conv3x3(c[0], stem))
             for stage, cin, cout in zip((5, 4, 3, 2, 1), ins, outs):
-                block = UpBlock(cin, cout, logits_bn_relu or stage != 1, icnr=upsample_init == "icnr")
+                block = UpBlock(cin, cout, o.logits_bn_relu or stage != 1, icnr=o.upsample_init == "icnr")
                 self.add_module(f"deconv{stage}_{mod}", block)
-        self.fusion3 = ResidualGuidedFusion(c[1], num_classes)
-        self.fusion2 = ResidualGuidedFusion(stem, num_classes)
-        self.fusion1 = ResidualGuidedFusion(num_classes, num_classes)
+        self.fusion3 = ResidualGuidedFusion(c[1], o.num_classes)
+        self.fusion2 = ResidualGuidedFusion(stem, o.num_classes)
+        self.fusion1 = ResidualGuidedFusion(o.num_classes, o.num_classes)
 
     def _decoder_stage(self, mod: str, stage: int, x: Tensor, taps: list[Tensor]) -> Tensor:
         """Up-block `stage` of modality `mod` plus its additive skip (none after stage 1)."""

@@ -34,6 +34,7 @@ Deviations (adaptations to the lunar data, or named switches):
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import torch
@@ -43,6 +44,7 @@ from torch import Tensor, nn
 from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
 from luseg.losses import cross_entropy, segmentation_loss
+from luseg.models.options import make_options, option
 from luseg.models.registry import register_model
 from luseg.nn.mit import MixTransformer, build_mit, linear_drop_path_rates, mit_config
 from luseg.nn.weights import ReferenceCheckpoint, Rename
@@ -319,45 +321,56 @@ REFERENCE = ReferenceCheckpoint(
 )
 
 
-@register_model("potcrackseg", label="PotCrackSeg", order=10, reference=REFERENCE)
+@dataclass(frozen=True)
+class PotCrackSegOptions:
+    """The `model:` keys of PotCrackSeg, their types and defaults (the reference's), declared once."""
+
+    backbone: str = "b2"
+    num_classes: int = option(NUM_CLASSES, lo=1)
+    embed_dim: int = option(512, lo=1)
+    dropout: float = 0.1
+    drop_path_rate: float = 0.1
+    drop_path_quirk: bool = True
+    pretrained: str | None = None
+    aux_weight: float = 0.5
+    bn_eps: float = 1e-3
+    bn_momentum: float = 0.1
+    rgb_norm: str = "none"
+    mit: Mapping[str, Any] | None = None
+    lovasz_weight: float = option(0.0, lo=0)
+    class_weights: Sequence[float] | None = None
+
+
+@register_model("potcrackseg", label="PotCrackSeg", order=10, reference=REFERENCE, options=PotCrackSegOptions)
 class PotCrackSeg(nn.Module):
     """PotCrackSeg-XB: `backbone` b0…b5 (paper variants; train.py default b2) or the non-paper `tiny`."""
 
-    def __init__(
-        self,
-        backbone: str = "b2",
-        num_classes: int = NUM_CLASSES,
-        embed_dim: int = 512,
-        dropout: float = 0.1,
-        drop_path_rate: float = 0.1,
-        drop_path_quirk: bool = True,
-        pretrained: str | None = None,
-        aux_weight: float = 0.5,
-        bn_eps: float = 1e-3,
-        bn_momentum: float = 0.1,
-        rgb_norm: str = "none",
-        mit: Mapping[str, Any] | None = None,
-        lovasz_weight: float = 0.0,
-        class_weights: Sequence[float] | None = None,
-    ) -> None:
+    def __init__(self, **values: Any) -> None:
         super().__init__()
+        o = make_options(PotCrackSegOptions, "potcrackseg", values)
         # Project switches (defaults = reference): a Lovász term and class weights on the
         # main CE term (plain CE lets the rare rock class vanish on a short budget).
-        if class_weights is not None and len(class_weights) != num_classes:
-            raise LusegError(f"potcrackseg: class_weights needs {num_classes} values, got {class_weights}")
-        self.lovasz_weight = float(lovasz_weight)
-        self.class_weights = None if class_weights is None else [float(w) for w in class_weights]
-        if rgb_norm not in ("none", "imagenet"):
-            raise LusegError(f"potcrackseg: rgb_norm must be 'none' or 'imagenet' (got {rgb_norm!r})")
-        self.encoder_rgb = self._encoder(backbone, mit, drop_path_rate, drop_path_quirk, "rgb", pretrained)
+        if o.class_weights is not None and len(o.class_weights) != o.num_classes:
+            raise LusegError(
+                f"potcrackseg: class_weights needs {o.num_classes} values, got {o.class_weights}"
+            )
+        self.lovasz_weight = float(o.lovasz_weight)
+        self.class_weights = None if o.class_weights is None else [float(w) for w in o.class_weights]
+        if o.rgb_norm not in ("none", "imagenet"):
+            raise LusegError(f"potcrackseg: rgb_norm must be 'none' or 'imagenet' (got {o.rgb_norm!r})")
+        self.encoder_rgb = self._encoder(
+            o.backbone, o.mit, o.drop_path_rate, o.drop_path_quirk, "rgb", o.pretrained
+        )
         self.encoder_depth = self._encoder(
-            backbone, mit, drop_path_rate, drop_path_quirk, "depth", pretrained
+            o.backbone, o.mit, o.drop_path_rate, o.drop_path_quirk, "depth", o.pretrained
         )
         dims = self.encoder_rgb.embed_dims
-        self.decode_head = DecoderHead(dims, embed_dim, num_classes, dropout, bn_eps, bn_momentum)
-        self.vote = nn.Conv2d(2 * num_classes, num_classes, 3, padding=1)  # PyTorch default init (reference)
-        self.aux_weight = float(aux_weight)
-        self.rgb_norm = rgb_norm
+        self.decode_head = DecoderHead(dims, o.embed_dim, o.num_classes, o.dropout, o.bn_eps, o.bn_momentum)
+        self.vote = nn.Conv2d(
+            2 * o.num_classes, o.num_classes, 3, padding=1
+        )  # PyTorch default init (reference)
+        self.aux_weight = float(o.aux_weight)
+        self.rgb_norm = o.rgb_norm
         self.register_buffer("rgb_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("rgb_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 

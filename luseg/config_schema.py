@@ -1,8 +1,9 @@
 """The config schema: which keys a resolved config may hold, and what each accepts.
 
 `RULES` maps every dotted key outside `model.` that the trainer, evaluator, data readers and tools read
-to what it accepts. A `model.` key is known when the registered builder of `model.name` takes it as a
-keyword argument (so a new model's keys need no entry here); `RULES` adds type checks for some of them.
+to what it accepts. A `model.` key is known when it is a field of the options dataclass registered
+with the builder of `model.name` (`luseg.models.options`), and `model_rules` derives its rule from the
+field's type and bounds, so a model's keys are declared once, beside its builder, never here.
 - `check_keys(cfg)`: a key that is neither is a one-line error naming it and the closest valid key
   ("unknown config key 'train.epoch' (did you mean 'train.epochs'?)"), so a typo in a YAML file or a
   `--set` override can never silently train the default.
@@ -18,11 +19,15 @@ keyword argument (so a new model's keys need no entry here); `RULES` adds type c
 from __future__ import annotations
 
 import math
+import types
+import typing
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
+from luseg.data.depth import DEPTH_MODES
 from luseg.errors import LusegError
+from luseg.models.options import bounds_of
 
 
 @dataclass(frozen=True)
@@ -184,26 +189,11 @@ RULES: dict[str, Rule] = {
     "data.limit": INT1_NULL,
     "data.num_workers": INT0_NULL,
     "data.cache": BOOL,
-    "data.depth_mode": Rule("str", choices=("max", "metric", "inverse"), null=True),
+    "data.depth_mode": Rule("str", choices=DEPTH_MODES, null=True),
     "data.max_range_m": POSITIVE_NULL,
     "data.near_m": POSITIVE_NULL,
     "data.depth_scale_m": POSITIVE_NULL,
     "model.name": Rule("str"),
-    "model.num_classes": INT1,
-    "model.encoder_depth": Rule("int", choices=(18, 34, 50, 101, 152)),
-    "model.embed_dim": INT1,
-    "model.contrastive_weight": Rule("number", lo=0),
-    "model.temperature": POSITIVE,
-    "model.pretrained": Rule("str", null=True),
-    "model.teacher_checkpoint": Rule("str", null=True),
-    # the loss / decoder switches of the cpu recipes
-    "model.lovasz_weight": Rule("number", lo=0),
-    "model.ce_weight": Rule("number", lo=0),
-    "model.head_bias": BOOL,
-    "model.upsample_init": Rule("str", choices=("default", "icnr")),
-    "model.stem_skip_width": Rule("int", lo=4, null=True),
-    "model.encoder_width": Rule("number", lo=0, hi=1, lo_open=True),
-    "model.logits_bn_relu": BOOL,
 }
 
 FREE_FORM = ("imported",)  # mappings whose inner keys are data, not settings
@@ -226,10 +216,14 @@ def check_value(key: str, value: Any, rule: Rule) -> None:
         raise LusegError(f"{key}: expected {rule.expects()}, got {value!r} ({type(value).__name__})")
 
 
-def check_config(cfg: Any, rules: Mapping[str, Rule] = RULES) -> None:
-    """Check the keys of `rules` that `cfg` holds (module docstring); raise on the first bad one."""
+def check_config(cfg: Any, rules: Mapping[str, Rule] | None = None) -> None:
+    """Check the keys of `rules` (default: `RULES` and the rules of the config's model) that `cfg`
+    holds (module docstring); raise on the first bad one."""
     if not isinstance(cfg, Mapping):
         raise LusegError(f"config: expected a mapping, got {type(cfg).__name__}")
+    if rules is None:
+        model = cfg.get("model")
+        rules = {**RULES, **model_rules(model.get("name") if isinstance(model, Mapping) else None)}
     for key, rule in rules.items():
         value = _lookup(cfg, key)
         if value is not _MISSING:
@@ -270,11 +264,11 @@ def _leaf_keys(cfg: Mapping[str, Any], prefix: str = "") -> list[str]:
 
 
 def model_keys(name: Any) -> set[str] | None:
-    """`model.<arg>` for every keyword argument the registered builder of `name` takes (None: unknown model)."""
-    from luseg.models.registry import builder_arguments, known_model
+    """`model.<option>` for every option the registered builder of `name` declares (None: unknown model)."""
+    from luseg.models.registry import known_model, option_keys
 
     info = known_model(str(name))
-    return None if info is None else {"model.name", *(f"model.{a}" for a in builder_arguments(info.builder))}
+    return None if info is None else {"model.name", *(f"model.{a}" for a in option_keys(info))}
 
 
 def closest_key(key: str, known: Sequence[str]) -> str | None:
@@ -291,6 +285,43 @@ def closest_key(key: str, known: Sequence[str]) -> str | None:
     leaves = {k.rsplit(".", 1)[-1]: k for k in known}
     match = difflib.get_close_matches(leaf, list(leaves), n=1, cutoff=0.75)
     return leaves[match[0]] if match else None
+
+
+def model_rules(name: Any) -> dict[str, Rule]:
+    """`model.<field>` -> its rule, for every field of the options dataclass of model `name` ({} for
+    an unknown model or one without a dataclass: its builder then checks its own arguments)."""
+    from luseg.models.registry import known_model
+
+    info = known_model(str(name)) if name is not None else None
+    if info is None or info.options is None:
+        return {}
+    hints = typing.get_type_hints(info.options)
+    return {f"model.{f.name}": _field_rule(hints[f.name], bounds_of(f)) for f in fields(info.options)}
+
+
+_KINDS = {int: "int", float: "number", bool: "bool", str: "str"}
+
+
+def _field_rule(hint: Any, bounds: Any) -> Rule:
+    """The rule of an options field: its type (X | None accepts null; Literal gives the choices; a
+    mapping type is a mapping; anything else is checked by the builder) and its `option(...)` bounds."""
+    args = (
+        typing.get_args(hint)
+        if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union
+        else (hint,)
+    )
+    null = type(None) in args
+    rest = [a for a in args if a is not type(None)]
+    kind, choices = "any", bounds.choices
+    if len(rest) == 1:
+        one = rest[0]
+        if typing.get_origin(one) is typing.Literal:
+            kind, choices = "str", typing.get_args(one)
+        elif one in _KINDS:
+            kind = _KINDS[one]
+        elif (typing.get_origin(one) or one) in (Mapping, dict):
+            kind = "mapping"
+    return Rule(kind, lo=bounds.lo, hi=bounds.hi, lo_open=bounds.lo_open, choices=choices, null=null)
 
 
 def check_keys(cfg: Mapping[str, Any], rules: Mapping[str, Rule] = RULES) -> None:

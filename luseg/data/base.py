@@ -48,7 +48,7 @@ class RGBDDataset(Dataset):
         root: str | Path,
         split: str = "train",
         size: Sequence[int] | None = None,
-        depth_mode: str = "max",
+        depth_mode: str = depth_codes.DEFAULT_DEPTH_MODE,
         max_range_m: float = depth_codes.DEFAULT_MAX_RANGE_M,
         augment: Mapping[str, Any] | None = None,
         limit: int | None = None,
@@ -79,7 +79,7 @@ class RGBDDataset(Dataset):
     def item_recipe(
         cls,
         size: Sequence[int] | None = None,
-        depth_mode: str = "max",
+        depth_mode: str = depth_codes.DEFAULT_DEPTH_MODE,
         max_range_m: float = depth_codes.DEFAULT_MAX_RANGE_M,
         near_m: float = depth_codes.DEFAULT_NEAR_M,
         depth_scale_m: float | None = None,

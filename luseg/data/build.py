@@ -23,7 +23,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from luseg.data.base import RGBDDataset
-from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
+from luseg.data.depth import DEFAULT_DEPTH_MODE, DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
 from luseg.data.files import SIM_DONE, simulation_incomplete
 from luseg.data.lunarseg import LunarSeg
 from luseg.data.npo import NPO
@@ -88,7 +88,7 @@ def _reader_settings(data_cfg: Mapping[str, Any]) -> dict[str, Any]:
     """The settings that decide an item's values, with the defaults of a null or missing key."""
     return {
         "size": data_cfg.get("size"),
-        "depth_mode": data_cfg.get("depth_mode") or "max",
+        "depth_mode": data_cfg.get("depth_mode") or DEFAULT_DEPTH_MODE,
         "max_range_m": data_cfg.get("max_range_m") or DEFAULT_MAX_RANGE_M,
         "depth_scale_m": data_cfg.get("depth_scale_m"),
         "near_m": data_cfg.get("near_m") or DEFAULT_NEAR_M,

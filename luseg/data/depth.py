@@ -26,6 +26,7 @@ import numpy as np
 from luseg.errors import LusegError
 
 DEPTH_MODES = ("max", "metric", "inverse")
+DEFAULT_DEPTH_MODE = "max"  # what a null or missing data.depth_mode means, for every reader
 # 65.535 m = the largest uint16 millimetre code, so the default agrees with the full-scale convention.
 DEFAULT_MAX_RANGE_M = 65.535
 # `inverse` mode: the distance mapped to 1.0 (nearer is clipped to 1).

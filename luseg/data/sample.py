@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M, normalise
+from luseg.data.depth import DEFAULT_DEPTH_MODE, DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M, normalise
 from luseg.data.transforms import Augment, Size, resize_nearest, resize_rgb
 
 TENSOR_KEYS = ("rgb", "depth", "label")
@@ -57,7 +57,7 @@ class ItemRecipe:
 
     dataset: str  # the layout's name, written into every item
     size: Size | None = None  # (H, W), or None for the stored size
-    depth_mode: str = "max"
+    depth_mode: str = DEFAULT_DEPTH_MODE
     max_range_m: float = DEFAULT_MAX_RANGE_M
     near_m: float = DEFAULT_NEAR_M
     depth_scale_m: float | None = None  # metres per depth code from the config; None = the layout's own

@@ -18,7 +18,7 @@ from luseg.config import load_yaml
 from luseg.errors import LusegError
 from luseg.runs import check_name
 
-TABLES = ("main", "per_scene", "npo", "ablation", "runtime")
+TABLES = ("main", "per_scene", "npo", "ablation", "runtime", "variants")
 SWEEP_KEYS = {
     "name", "table", "description", "dataset", "seeds", "recipes", "set", "runs", "runs_from",
     "scenes", "models", "bench",

@@ -32,7 +32,6 @@ checkpoint map one to one. Deviations, each deliberate:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
@@ -40,15 +39,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from luseg import IGNORE_INDEX, NUM_CLASSES
 from luseg.errors import LusegError
 from luseg.losses import lovasz_softmax, nt_xent, segmentation_loss
+from luseg.models.luseg_options import LusegOptions, LusegRGBOptions, checked
+from luseg.models.options import make_options
 from luseg.models.registry import register_model
 from luseg.nn.blocks import UpBlock, check_input_size, conv3x3
 from luseg.nn.resnet import attach_encoder, build_resnet, encode, out_channels
 from luseg.nn.weights import ReferenceCheckpoint, load_state, read_state_dict
 
-STEM_SKIP_WIDTH = 128  # the stem skip conv 64→128 and the width after up-block 2 (as the reference)
 TEACHER_MISSING = (
     "luseg Stage II needs a Stage I teacher: pass teacher_checkpoint (a luseg_rgb state_dict file)"
 )
@@ -72,82 +71,26 @@ LUSEG_RGB_REFERENCE = ReferenceCheckpoint(
 )
 
 
-@dataclass(frozen=True)
-class DecoderOptions:
-    """Project switches of the LuSeg networks; the defaults are the reference.
-
-    stem_skip_width: width of the stem skip conv and of the last decoder stage (reference 128 at every
-        depth; a ResNet-18 encoder's layer1 is only 64 wide, so the cpu recipes scale it to 32, which
-        halves a training step there);
-    encoder_width: every ResNet width × this (1.0 = the standard ResNet; the cpu recipes use 0.5, so
-        a ResNet-18 step costs about a third; no pretrained file then);
-    head_bias: a bias on the classifier's transposed conv (the reference has none, and without its
-        BN+ReLU the head cannot learn class priors);
-    upsample_init: `default` (PyTorch) or `icnr` for every 2×2 stride-2 transposed conv (no checkerboard
-        at init);
-    lovasz_weight, ce_weight, class_weights: the segmentation loss, lovasz_weight · Lovász +
-        ce_weight · CE(class_weights) (reference: Lovász alone, 1 and 0).
-    """
-
-    stem_skip_width: int = STEM_SKIP_WIDTH
-    encoder_width: float = 1.0
-    head_bias: bool = False
-    upsample_init: str = "default"
-    lovasz_weight: float = 1.0
-    ce_weight: float = 0.0
-    class_weights: tuple[float, ...] | None = None
-
-    @classmethod
-    def build(cls, model: str, options: Mapping[str, Any], num_classes: int) -> DecoderOptions:
-        unknown = sorted(set(options) - {f.name for f in fields(cls)})
-        if unknown:
-            raise LusegError(f"{model}: unknown option(s) {', '.join(unknown)}")
-        opts = {k: v for k, v in options.items() if v is not None or k == "class_weights"}
-        out = cls(**opts)
-        if out.upsample_init not in ("default", "icnr"):
-            raise LusegError(f"{model}: upsample_init must be 'default' or 'icnr', got {out.upsample_init!r}")
-        if out.class_weights is not None:
-            if len(out.class_weights) != num_classes:
-                raise LusegError(
-                    f"{model}: class_weights needs {num_classes} values, got {out.class_weights}"
-                )
-            object.__setattr__(out, "class_weights", tuple(float(w) for w in out.class_weights))
-        if out.lovasz_weight < 0 or out.ce_weight < 0 or out.lovasz_weight + out.ce_weight == 0:
-            raise LusegError(f"{model}: need lovasz_weight, ce_weight >= 0, not both 0")
-        return out
-
-
 class _ConcatSkipNet(nn.Module):
     """ResNet encoder(s) for `modalities` + one five-block decoder with concatenated skips."""
 
-    option_keys = tuple(f.name for f in fields(DecoderOptions))  # what `**options` takes (the config schema)
-
-    def __init__(
-        self,
-        modalities: tuple[str, ...],
-        decoder: str,
-        encoder_depth: int,
-        num_classes: int,
-        pretrained: str | None,
-        logits_bn_relu: bool,
-        lovasz_classes: str | list[int],
-        lovasz_per_image: bool,
-        ignore_index: int,
-        options: DecoderOptions,
-    ) -> None:
+    def __init__(self, modalities: tuple[str, ...], decoder: str, options: LusegRGBOptions) -> None:
         super().__init__()
         self.options = options
         self.modalities = modalities
         self.decoder_name = decoder
+        encoder_depth, num_classes = options.encoder_depth, options.num_classes
         self.encoder_depth = encoder_depth
         self.num_classes = num_classes
-        self.lovasz_classes = lovasz_classes
-        self.lovasz_per_image = lovasz_per_image
-        self.ignore_index = ignore_index
+        self.lovasz_classes = options.lovasz_classes
+        self.lovasz_per_image = options.lovasz_per_image
+        self.ignore_index = options.ignore_index
         # Recorded by runs: which encoders started from a pretrained file (None = random init).
         self.pretrained_from: dict[str, str | None] = {}
         for mod in modalities:
-            resnet = build_resnet(encoder_depth, 3 if mod == "rgb" else 1, pretrained, options.encoder_width)
+            resnet = build_resnet(
+                encoder_depth, 3 if mod == "rgb" else 1, options.pretrained, options.encoder_width
+            )
             attach_encoder(self, f"encoder_{mod}", resnet)
             self.pretrained_from[f"encoder_{mod}"] = resnet.pretrained_from
         c = out_channels(encoder_depth, options.encoder_width)
@@ -160,7 +103,7 @@ class _ConcatSkipNet(nn.Module):
         for stage, cin, cout in zip((5, 4, 3, 2, 1), ins, outs):
             head = stage == 1
             block = UpBlock(
-                cin, cout, bn_relu_out=logits_bn_relu or not head, bias=head and options.head_bias,
+                cin, cout, bn_relu_out=options.logits_bn_relu or not head, bias=head and options.head_bias,
                 icnr=options.upsample_init == "icnr",
             )  # fmt: skip
             self.add_module(f"deconv{stage}_{decoder}", block)
@@ -214,22 +157,12 @@ class _SingleModalityNet(_ConcatSkipNet):
 
     modality = "rgb"
 
-    def __init__(
-        self,
-        encoder_depth: int = 152,
-        num_classes: int = NUM_CLASSES,
-        pretrained: str | None = None,
-        logits_bn_relu: bool = True,
-        lovasz_classes: str | list[int] = "present",
-        lovasz_per_image: bool = False,
-        ignore_index: int = IGNORE_INDEX,
-        **options: Any,
-    ) -> None:
+    options_class = LusegRGBOptions
+
+    def __init__(self, **values: Any) -> None:
+        name = type(self).__name__
         m = self.modality
-        super().__init__(
-            (m,), m, encoder_depth, num_classes, pretrained, logits_bn_relu, lovasz_classes, lovasz_per_image,
-            ignore_index, DecoderOptions.build(type(self).__name__, options, num_classes),
-        )  # fmt: skip
+        super().__init__((m,), m, checked(name, make_options(self.options_class, name, values)))
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
         taps = encode(self, f"encoder_{self.modality}", self.inputs(batch, self.modality))
@@ -240,7 +173,13 @@ class _SingleModalityNet(_ConcatSkipNet):
         return {"total": terms.pop("seg"), **terms}
 
 
-@register_model("luseg_rgb", label="RGB only (LuSeg Stage I)", order=50, reference=LUSEG_RGB_REFERENCE)
+@register_model(
+    "luseg_rgb",
+    label="RGB only (LuSeg Stage I)",
+    order=50,
+    reference=LUSEG_RGB_REFERENCE,
+    options=LusegRGBOptions,
+)
 class LusegRGB(_SingleModalityNet):
     """Stage I (reference LuSeg_RGB): RGB only, Lovász-Softmax loss."""
 
@@ -250,7 +189,7 @@ class LusegRGB(_SingleModalityNet):
         return encode(self, "encoder_rgb", rgb)
 
 
-@register_model("luseg_depth", label="Depth only", order=60)
+@register_model("luseg_depth", label="Depth only", order=60, options=LusegRGBOptions)
 class LusegDepth(_SingleModalityNet):
     """Depth-only ablation network: the Stage I structure on a 1-channel depth encoder; Lovász loss."""
 
@@ -266,7 +205,7 @@ def load_teacher(path: str | Path, encoder_depth: int, num_classes: int) -> Luse
     first = state.get("encoder_rgb_conv1.weight")
     width = 1.0 if first is None else first.shape[0] / 64
     teacher = LusegRGB(
-        encoder_depth, num_classes, None, logits_bn_relu=head_bn, stem_skip_width=stem,
+        encoder_depth=encoder_depth, num_classes=num_classes, logits_bn_relu=head_bn, stem_skip_width=stem,
         head_bias="deconv1_rgb.transconv.bias" in state, encoder_width=width,
     )  # fmt: skip
     load_state(
@@ -276,7 +215,9 @@ def load_teacher(path: str | Path, encoder_depth: int, num_classes: int) -> Luse
     return teacher.eval()
 
 
-@register_model("luseg", label="LuSeg", order=40, teacher="luseg_rgb", reference=LUSEG_REFERENCE)
+@register_model(
+    "luseg", label="LuSeg", order=40, teacher="luseg_rgb", reference=LUSEG_REFERENCE, options=LusegOptions
+)
 class Luseg(_ConcatSkipNet):
     """Stage II = the final LuSeg (reference LuSeg_S).
 
@@ -288,46 +229,17 @@ class Luseg(_ConcatSkipNet):
     under no_grad only in training mode with λ > 0 — so eval forward is the same graph for any λ.
     """
 
-    def __init__(
-        self,
-        encoder_depth: int = 152,
-        num_classes: int = NUM_CLASSES,
-        pretrained: str | None = None,
-        logits_bn_relu: bool = True,
-        contrast_source: str = "depth",
-        contrastive_weight: float = 1.0,
-        temperature: float = 0.5,
-        stage2_rgb_init: str = "imagenet",
-        teacher_checkpoint: str | None = None,
-        lovasz_classes: str | list[int] = "present",
-        lovasz_per_image: bool = False,
-        ignore_index: int = IGNORE_INDEX,
-        **options: Any,
-    ) -> None:
-        if contrast_source not in ("depth", "rgb"):
-            raise LusegError(
-                f"luseg: contrast_source must be 'depth' (paper) or 'rgb' (reference code), got {contrast_source!r}"
-            )
-        if stage2_rgb_init not in ("imagenet", "stage1"):
-            raise LusegError(
-                f"luseg: stage2_rgb_init must be 'imagenet' or 'stage1', got {stage2_rgb_init!r}"
-            )
-        if contrastive_weight < 0 or temperature <= 0:
-            raise LusegError(
-                f"luseg: need contrastive_weight >= 0 and temperature > 0, got {contrastive_weight}, {temperature}"
-            )
-        super().__init__(
-            ("rgb", "depth"),
-            "rgb",
-            encoder_depth,
-            num_classes,
-            pretrained,
-            logits_bn_relu,
-            lovasz_classes,
-            lovasz_per_image,
-            ignore_index,
-            DecoderOptions.build(type(self).__name__, options, num_classes),
+    def __init__(self, **values: Any) -> None:
+        o = checked("luseg", make_options(LusegOptions, type(self).__name__, values))
+        super().__init__(("rgb", "depth"), "rgb", o)
+        contrast_source, contrastive_weight, temperature = (
+            o.contrast_source,
+            o.contrastive_weight,
+            o.temperature,
         )
+        stage2_rgb_init, teacher_checkpoint, encoder_depth, num_classes = (
+            o.stage2_rgb_init, o.teacher_checkpoint, o.encoder_depth, o.num_classes
+        )  # fmt: skip
         self.contrast_source = contrast_source
         self.contrastive_weight = float(contrastive_weight)
         self.temperature = float(temperature)

@@ -20,17 +20,20 @@ import torch
 from torch import Tensor, nn
 
 from luseg.models.luseg import Luseg
+from luseg.models.luseg_options import LusegOptions
 from luseg.models.registry import register_model
 from luseg.nn.resnet import out_channels
 
 
-@register_model("luseg_gated", label="LuSeg, gated bottleneck fusion", order=45, teacher="luseg_rgb")
+@register_model(
+    "luseg_gated", label="LuSeg, gated bottleneck fusion", order=45, teacher="luseg_rgb", options=LusegOptions
+)
 class LusegGated(Luseg):
     """`luseg` with a gated bottleneck fusion; takes the same keyword arguments as `luseg`."""
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        channels = out_channels(kwargs.get("encoder_depth", 152), kwargs.get("encoder_width") or 1.0)[4]
+        channels = out_channels(self.encoder_depth, self.options.encoder_width)[4]
         self.bottleneck_gate = nn.Conv2d(2 * channels, channels, kernel_size=1)
         nn.init.zeros_(self.bottleneck_gate.weight)  # gate = sigmoid(0) = 0.5: starts as the plain sum
         nn.init.zeros_(self.bottleneck_gate.bias)

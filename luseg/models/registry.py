@@ -1,8 +1,9 @@
 """The model registry (timm style): `@register_model(name, label=..., order=..., teacher=...)`,
-`build_model(cfg)`, `list_models()`, `model_info(name)`.
+`build_model(cfg)`, `list_models()`, `model_info(name)`, `options_of(model_cfg)`.
 
 A model config is a mapping with `name` plus the keyword arguments of the registered builder, e.g.
-`{"name": "luseg", "encoder_depth": 152}`. The metadata a table, the viewer and the trainer need lives
+`{"name": "luseg", "encoder_depth": 152}`; the builder declares them, with types and defaults, in its
+options dataclass (`options=`, see `luseg.models.options`). The metadata a table, the viewer and the trainer need lives
 beside the builder, as timm keeps `default_cfg` beside each model:
   label    how tables and the viewer name the model ("LuSeg");
   order    its place in the paper's table order (lower first; unordered models follow, by label);
@@ -29,6 +30,7 @@ from typing import Any
 from torch import nn
 
 from luseg.errors import LusegError
+from luseg.models.options import option_names, read_options
 from luseg.nn.weights import ReferenceCheckpoint
 from luseg.plugins import import_optional
 
@@ -44,6 +46,7 @@ class ModelInfo:
     order: int = UNORDERED
     teacher: str | None = None
     reference: ReferenceCheckpoint | None = None
+    options: type | None = None  # the builder's options dataclass (luseg.models.options)
 
     @property
     def module(self) -> str:
@@ -61,11 +64,12 @@ def register_model(
     order: int = UNORDERED,
     teacher: str | None = None,
     reference: ReferenceCheckpoint | None = None,
+    options: type | None = None,
 ) -> Callable[[Callable[..., nn.Module]], Callable[..., nn.Module]]:
     def decorator(builder: Callable[..., nn.Module]) -> Callable[..., nn.Module]:
         if name in _REGISTRY and _REGISTRY[name].builder is not builder:
             raise LusegError(f"model name {name!r} is registered twice")
-        _REGISTRY[name] = ModelInfo(name, builder, label or name, order, teacher, reference)
+        _REGISTRY[name] = ModelInfo(name, builder, label or name, order, teacher, reference, options)
         return builder
 
     return decorator
@@ -119,10 +123,21 @@ def display_label(name: str) -> str:
     return info.label if info else name
 
 
+def options_of(cfg: Mapping[str, Any]) -> Any:
+    """The options dataclass of the model config `cfg` with every default filled (keys the builder no
+    longer takes are ignored, so an old run stays readable); None for a model without one."""
+    info = known_model(str(cfg.get("name")))
+    return None if info is None or info.options is None else read_options(info.options, cfg)
+
+
+def option_keys(info: ModelInfo) -> list[str]:
+    """The keys a model config of `info` may hold besides `name` (the config schema of `model.`)."""
+    return option_names(info.options) if info.options is not None else builder_arguments(info.builder)
+
+
 def builder_arguments(builder: Callable[..., nn.Module]) -> list[str]:
-    """The keyword arguments a builder takes (the config schema of `model.`). A class whose `__init__`
-    forwards `**kwargs` also takes its bases' arguments; one that collects `**options` itself names
-    them in an `option_keys` class attribute."""
+    """The keyword arguments of a builder registered without an options dataclass (a plug-in's). A
+    class whose `__init__` forwards `**kwargs` also takes its bases' arguments."""
     targets = (
         [c.__init__ for c in builder.__mro__ if "__init__" in vars(c)]
         if inspect.isclass(builder)
@@ -134,14 +149,17 @@ def builder_arguments(builder: Callable[..., nn.Module]) -> list[str]:
         names += [p.name for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
         if not any(p.kind is p.VAR_KEYWORD for p in params):
             break
-    names += list(getattr(builder, "option_keys", ()))
     return [n for n in dict.fromkeys(names) if n != "self"]
 
 
 def build_model(cfg: Mapping[str, Any]) -> nn.Module:
     """Build the registered model `cfg["name"]` with the remaining entries as keyword arguments."""
     kwargs = dict(cfg)
-    builder = model_info(kwargs.pop("name", None)).builder
+    info = model_info(kwargs.pop("name", None))
+    builder = info.builder
+    unknown = sorted(set(kwargs) - set(option_keys(info))) if info.options is not None else []
+    if unknown:
+        raise LusegError(f"model {cfg.get('name')!r}: bad config (unknown option(s) {', '.join(unknown)})")
     try:  # check the keys before building, so a typo is a one-line error and real bugs stay visible
         inspect.signature(builder).bind(**kwargs)
     except TypeError as err:

@@ -26,12 +26,15 @@ RUNTIME_NOTE = (
 )
 
 
-def ablation_table(collection: Collection, bench: Sequence[BenchRow], timestamp: str | None) -> Table | None:
-    """Table IV (None when no row has a finished run)."""
-    table = metric_table("ablation", collection, timestamp, ABLATION_METRICS)
+def ablation_table(
+    collection: Collection, bench: Sequence[BenchRow], timestamp: str | None, name: str = "ablation"
+) -> Table | None:
+    """Table IV, or (`name` "variants") the fusion variants against LuSeg: the same columns, each row's
+    runtime and its difference to the reference row (None when no row has a finished run)."""
+    table = metric_table(name, collection, timestamp, ABLATION_METRICS)
     if table is None:
         return None
-    rows, manifest = collection.rows("ablation")
+    rows, manifest = collection.rows(name)
     add_latency_columns(table, rows, bench, collection.profile)
     table.notes.append(RUNTIME_NOTE)
     diffs = add_delta_columns(table, rows, manifest)

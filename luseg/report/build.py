@@ -9,7 +9,7 @@ from pathlib import Path
 from luseg.report.ablation import ablation_table
 from luseg.report.bench_rows import bench_files, load_bench
 from luseg.report.collect import Collection
-from luseg.report.contents import TABLES, TITLES
+from luseg.report.contents import OPTIONAL_TABLES, TABLES, TITLES
 from luseg.report.deltas import paper_ablation_rows
 from luseg.report.header import dataset_name
 from luseg.report.metric_table import metric_table
@@ -40,14 +40,20 @@ def build_tables(
         or _no_runs("ablation", collection.profile),
         "runtime": runtime_table(collection.profile, bench_rows, files, timestamp),
     }
+    if "variants" in collection.manifests:
+        tables["variants"] = ablation_table(collection, bench_rows, timestamp, "variants") or _no_runs(
+            "variants", collection.profile
+        )
     ablation_rows, ablation_manifest = collection.rows("ablation")
     block = "NPO" if dataset_name(ablation_manifest, ablation_rows) == "NPO" else "LunarSeg"
     for name, table in tables.items():
+        if name in OPTIONAL_TABLES:  # the paper has no such table: nothing to compare with
+            continue
         line = ordering_line(name, table, paper_ablation_rows(ablation_rows), block)
         if line is not None:
             table.notes.append(line)
         table.published = published_block(name)
-    return {name: tables[name] for name in TABLES}, collection
+    return {name: tables[name] for name in (*TABLES, *OPTIONAL_TABLES) if name in tables}, collection
 
 
 def _placeholder(name: str, title: str, profile: str, text: str) -> Table:

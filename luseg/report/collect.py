@@ -19,7 +19,7 @@ from typing import Any
 from luseg.config import config_hash, profile_recipe
 from luseg.errors import LusegError
 from luseg.metrics import SplitCounts, compute_metrics
-from luseg.models.registry import display_label, display_rank
+from luseg.models.registry import display_label, display_rank, options_of
 from luseg.runs import Run, finished_copy, imported_label, read_json, semantic_config
 
 
@@ -206,11 +206,10 @@ def fallback_label(cfg: Mapping[str, Any]) -> str:
         return imported
     name = str(cfg.get("model_config") or (cfg.get("model") or {}).get("name"))
     label = display_label(name)
-    model = cfg.get("model") or {}
-    if name == "luseg" and model.get("contrastive_weight") == 0:
-        label += " (λ = 0)"
-    if name == "luseg" and model.get("contrast_source") == "rgb":
-        label += " (contrast source rgb)"
+    if name == "luseg":  # the ablation's LuSeg variants, read through the builder's own defaults
+        o = options_of({**(cfg.get("model") or {}), "name": name})
+        label += " (λ = 0)" if o.contrastive_weight == 0 else ""
+        label += " (contrast source rgb)" if o.contrast_source == "rgb" else ""
     if cfg.get("recipe") not in (None, "reference", profile_recipe(str(cfg.get("profile") or "cpu"))):
         label += f" [{cfg['recipe']}]"
     return label

@@ -18,7 +18,7 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from luseg.models.registry import known_model
+from luseg.models.registry import known_model, options_of
 from luseg.report.collect import Row
 from luseg.report.stats import BOOT_SEED, N_BOOT, two_level_difference
 from luseg.report.table import Column, Table, finite
@@ -28,23 +28,23 @@ NAMES = ["delta_vs", "delta_mean", "delta_ci_low", "delta_ci_high"]
 Diff = dict[str, Any]  # a `two_level_difference` result
 
 
-def model_config(row: Row) -> dict[str, Any]:
-    return (row.config or {}).get("model") or {}
+def model_options(row: Row) -> Any:
+    """The row's LuSeg options with the builder's defaults filled (None for another model)."""
+    if row.model != "luseg":
+        return None
+    return options_of({**((row.config or {}).get("model") or {}), "name": "luseg"})
 
 
 def is_lambda_zero(row: Row) -> bool:
     """LuSeg trained without the CDFM term."""
-    return row.model == "luseg" and model_config(row).get("contrastive_weight") == 0
+    o = model_options(row)
+    return o is not None and o.contrastive_weight == 0
 
 
 def is_default_luseg(row: Row) -> bool:
     """LuSeg as the paper trains it: the CDFM term on, contrasting the depth encoder."""
-    cfg = model_config(row)
-    return (
-        row.model == "luseg"
-        and cfg.get("contrastive_weight", 1.0) > 0
-        and cfg.get("contrast_source", "depth") == "depth"
-    )
+    o = model_options(row)
+    return o is not None and o.contrastive_weight > 0 and o.contrast_source == "depth"
 
 
 def is_luseg_family(row: Row) -> bool:

@@ -13,7 +13,7 @@ from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from luseg.data.depth import DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
+from luseg.data.depth import DEFAULT_DEPTH_MODE, DEFAULT_MAX_RANGE_M, DEFAULT_NEAR_M
 from luseg.data.size import size_text
 from luseg.hardware import RELEVANT_FLAGS
 from luseg.report.collect import Row, RunInfo
@@ -245,7 +245,7 @@ def inputs_line(runs: Sequence[RunInfo]) -> str:
 
 
 def _depth_text(data: Mapping[str, Any]) -> str:
-    mode = data.get("depth_mode") or "max"
+    mode = data.get("depth_mode") or DEFAULT_DEPTH_MODE
     if mode == "inverse":
         return f"inverse (min(1, {data.get('near_m') or DEFAULT_NEAR_M:g} m / z), no depth = 0)"
     if mode == "metric":
