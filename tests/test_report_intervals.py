@@ -272,6 +272,27 @@ def test_in_the_variants_table_luseg_is_the_reference_of_every_other_row(tmp_pat
     assert "**CDFM effect**" not in tables["ablation"].markdown()  # no λ = 0 reference: no CDFM pair
 
 
+def test_a_variants_sweep_gets_a_table_of_its_own_with_luseg_as_reference(tmp_path):
+    """A sweep with `table: variants` (experiments/sweeps/variants.yaml) feeds its own table, written
+    only when such a sweep exists; the paper has no such table, so it has no paper block."""
+    runs = tmp_path / "runs"
+    shutil.copytree(FIXTURE, runs, symlinks=True)
+    assert "variants" not in build_tables(runs, tmp_path / "r0", "smoke")[0]
+    manifest = json.loads((runs / "ablation" / "sweep-smoke.json").read_text())
+    (runs / "variants").mkdir()
+    (runs / "variants" / "sweep-smoke.json").write_text(
+        json.dumps({**manifest, "sweep": "variants", "table": "variants"})
+    )
+    tables, _ = build_tables(runs, tmp_path / "reports", "smoke")
+    records = csv_records(tables["variants"])
+    assert records["RGB+depth+CDFM (LuSeg)"]["delta_vs"] == ""
+    assert {records[k]["delta_vs"] for k in records if k != "RGB+depth+CDFM (LuSeg)"} == {
+        "RGB+depth+CDFM (LuSeg)"
+    }
+    assert tables["variants"].title.startswith("Fusion variants against LuSeg")
+    assert not tables["variants"].published and list(tables)[-1] == "variants"
+
+
 # --- the paper's blocks ----------------------------------------------------------------------------------
 
 
