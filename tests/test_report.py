@@ -307,3 +307,16 @@ def test_runtime_rows_of_int8_forms_say_what_stayed_in_fp32():
     text = runtime_table("paper", rows, [("a.json", Path("a.json"))], "2026-12-17").markdown()
     assert "onnxruntime_int8 (fp32: gates, stems)" in text and "onnxruntime_int8 (all int8)" in text
     assert "4.00×" in text  # the int8 rows still compare with their setting's fp32 row
+
+
+def test_runtime_rows_timed_on_a_busy_machine_are_named_in_the_header():
+    from luseg.report.bench_rows import BenchRow
+    from luseg.report.runtime import runtime_table
+
+    base = {"model": "luseg", "size": [480, 640], "batch": 1, "device": "cpu", "median_ms": 100.0,
+            "hardware": {"cpu_cores": 2}}  # fmt: skip
+    quiet = BenchRow("a.json", {**base, "precision": "fp32", "load_avg_1m": [0.4, 1.1]})
+    busy = BenchRow("a.json", {**base, "precision": "fast", "load_avg_1m": [1.8, 3.6]})
+    text = runtime_table("paper", [quiet, busy], [("a.json", Path("a.json"))], "2026-12-21").markdown()
+    assert "- Busy machine:" in text and "fast (load 3.6 on 2 CPUs)" in text and "fp32 (load" not in text
+    assert "Busy machine" not in runtime_table("paper", [quiet], [], "2026-12-21").markdown()

@@ -88,6 +88,7 @@ def runtime_table(
         "- GPU: " + (GPU_ROWS if gpu else NO_GPU),
         f"- Date: {timestamp or _bench_date(bench)}",
         PROTOCOL,
+        *_busy_line(bench),
     ]
     empty = (
         "No bench rows yet: run `luseg sweep experiments/sweeps/runtime.yaml --profile "
@@ -102,6 +103,23 @@ def runtime_table(
         columns=list(COLUMNS),
         empty_text=None if bench else empty,
     )
+
+
+def _busy_line(bench: Sequence[BenchRow]) -> list[str]:
+    """A line naming the rows timed on a busy machine: a 1-minute load average (recorded by `luseg bench`
+    before and after each row) above the CPU count means other work ran beside the timing."""
+    busy = []
+    for b in bench:
+        load = b.row.get("load_avg_1m") or []
+        cpus = (b.row.get("hardware") or {}).get("cpu_cores") or 0
+        if load and cpus and max(float(v) for v in load) > cpus:
+            busy.append(
+                f"{b.label()} {b.row.get('precision')} (load {max(float(v) for v in load):.1f} on {cpus} CPUs)"
+            )
+    if not busy:
+        return []
+    return [f"- Busy machine: these rows were timed while other work ran beside them, so they are slower than a "
+            f"quiet machine's: {'; '.join(busy)}"]  # fmt: skip
 
 
 def _bench_date(rows: Sequence[BenchRow]) -> str:
