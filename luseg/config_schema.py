@@ -287,14 +287,19 @@ def closest_key(key: str, known: Sequence[str]) -> str | None:
     return leaves[match[0]] if match else None
 
 
+# Keys every segmentation model takes by contract, checked even for a model registered without an
+# options dataclass (a user's quick experiment, a test's tiny network).
+CONTRACT_MODEL_RULES = {"model.num_classes": INT1}
+
+
 def model_rules(name: Any) -> dict[str, Rule]:
-    """`model.<field>` -> its rule, for every field of the options dataclass of model `name` ({} for
-    an unknown model or one without a dataclass: its builder then checks its own arguments)."""
+    """`model.<field>` -> its rule, for every field of the options dataclass of model `name` (for an
+    unknown model or one without a dataclass, only the contract's keys: its builder checks the rest)."""
     from luseg.models.registry import known_model
 
     info = known_model(str(name)) if name is not None else None
     if info is None or info.options is None:
-        return {}
+        return dict(CONTRACT_MODEL_RULES)
     hints = typing.get_type_hints(info.options)
     return {f"model.{f.name}": _field_rule(hints[f.name], bounds_of(f)) for f in fields(info.options)}
 

@@ -9,6 +9,42 @@ from pathlib import Path
 import psutil
 
 
+def gated_model_source(name: str) -> str:
+    """Python source registering a tiny RGB-D model `name` for a driver script run as a subprocess: its
+    forward waits while the file named by $LUSEG_TEST_GATE is missing, so a test can hold a run (and its
+    folder lock) at a known point and open the gate when it is ready."""
+    return f"""
+import os
+import time
+from pathlib import Path
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from luseg.models.registry import register_model
+
+
+@register_model("{name}")
+class GatedTiny(nn.Module):
+    def __init__(self, width: int = 4, num_classes: int = 3) -> None:
+        super().__init__()
+        self.stem = nn.Conv2d(4, width, 3, padding=1)
+        self.head = nn.Conv2d(width, num_classes, 1)
+
+    def forward(self, batch):
+        gate = os.environ.get("LUSEG_TEST_GATE")
+        while gate and not Path(gate).exists():
+            time.sleep(0.02)
+        x = torch.cat([batch["rgb"], batch["depth"]], dim=1)
+        return {{"logits": self.head(F.relu(self.stem(x)))}}
+
+    def loss(self, outputs, batch):
+        ce = F.cross_entropy(outputs["logits"], batch["label"], ignore_index=255)
+        return {{"total": ce, "ce": ce}}
+"""
+
+
 def wait_until(condition, procs, what: str, timeout: float = 90.0) -> None:
     """Poll `condition` until it holds; fail early when one of `procs` ends, or after `timeout` seconds."""
     deadline = time.time() + timeout

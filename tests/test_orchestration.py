@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 from conftest import TINY_RECIPE, assert_refused
-from processes import assert_all_gone, descendants, lock_pid, stop, wait_until
+from processes import assert_all_gone, descendants, gated_model_source, lock_pid, stop, wait_until
 
 from luseg.errors import LusegError
 from luseg.experiment.datasets import SIM_DONE, SIM_MANIFEST, dataset_state, ensure_dataset, load_dataset
@@ -30,35 +30,11 @@ from luseg.experiment.parallel import Death
 from luseg.reproduce import lost_work
 from luseg.runs import run_threads, write_json
 
-DRIVER = """
+DRIVER = (
+    gated_model_source("orch_tiny")
+    + """
 import json
-import os
 import sys
-import time
-from pathlib import Path
-
-import torch.nn.functional as F
-from torch import cat, nn
-
-from luseg.models.registry import register_model
-
-
-@register_model("orch_tiny")
-class OrchTiny(nn.Module):
-    def __init__(self, width: int = 4, num_classes: int = 3) -> None:
-        super().__init__()
-        self.stem = nn.Conv2d(4, width, 3, padding=1)
-        self.head = nn.Conv2d(width, num_classes, 1)
-
-    def forward(self, batch):
-        gate = os.environ.get("LUSEG_TEST_GATE")
-        while gate and not Path(gate).exists():
-            time.sleep(0.02)
-        return {"logits": self.head(F.relu(self.stem(cat([batch["rgb"], batch["depth"]], 1))))}
-
-    def loss(self, outputs, batch):
-        ce = F.cross_entropy(outputs["logits"], batch["label"], ignore_index=255)
-        return {"total": ce, "ce": ce}
 
 
 def bench(job, path, **_):
@@ -93,6 +69,7 @@ if __name__ == "__main__":
 
     sys.exit(main(sys.argv[1:]))
 """
+)
 TERRAIN = "defaults:\n  terrain: {size: 384, coarse_size: 256}\n  trajectory: {frames_per_terrain: 3}\n"
 REPRODUCE = ["reproduce", "--profile", "tiny", "--device", "cpu"]
 INTERRUPTED = "interrupted: luseg reproduce stopped at a safe point; rerun the same command to resume"

@@ -19,6 +19,7 @@ import pytest
 import torch
 import yaml
 from conftest import TINY_RECIPE, TinyRGBD
+from processes import gated_model_source
 
 import luseg.training.trainer
 from luseg.cli import main
@@ -35,42 +36,16 @@ try:
 except LusegError:
     pass
 
-DRIVER = """
-import os
+DRIVER = (
+    gated_model_source("gated_tiny")
+    + """
 import sys
-import time
-from pathlib import Path
-
-import torch
-import torch.nn.functional as F
-from torch import nn
 
 from luseg.cli import main
 
-from luseg.models.registry import register_model
-
-
-@register_model("gated_tiny")
-class GatedTiny(nn.Module):
-    def __init__(self, width: int = 4, num_classes: int = 3) -> None:
-        super().__init__()
-        self.stem = nn.Conv2d(4, width, 3, padding=1)
-        self.head = nn.Conv2d(width, num_classes, 1)
-
-    def forward(self, batch):
-        gate = os.environ.get("LUSEG_TEST_GATE")
-        while gate and not Path(gate).exists():  # hold the run folder until the test opens the gate
-            time.sleep(0.02)
-        x = torch.cat([batch["rgb"], batch["depth"]], dim=1)
-        return {"logits": self.head(F.relu(self.stem(x)))}
-
-    def loss(self, outputs, batch):
-        ce = F.cross_entropy(outputs["logits"], batch["label"], ignore_index=255)
-        return {"total": ce, "ce": ce}
-
-
 sys.exit(main(sys.argv[1:]))
 """
+)
 
 
 @pytest.fixture(scope="module")
