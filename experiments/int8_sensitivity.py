@@ -1,4 +1,4 @@
-"""Which part of a network costs its int8 parity? An exclusion study on a trained run (issue 14).
+"""Which part of a network costs its int8 parity? An exclusion study on a trained run.
 
 For each `--group NAME=REGEX` (a regular expression over the ONNX node names after ONNX Runtime's
 pre-processing, e.g. `se=/se/` or `depth=encoder_depth/`) the script quantizes the run's inference

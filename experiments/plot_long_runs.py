@@ -1,4 +1,4 @@
-"""Validation curves of the cpu recipes run 4x longer, beside the 6-epoch runs of the tables (issue 11).
+"""Validation curves of the cpu recipes run 4x longer, beside the 6-epoch runs of the earlier tables.
 
     python experiments/plot_long_runs.py reports/figures/cpu_long_curves.png \
         "LuSeg, 24 epochs=reports/train/long-luseg-24ep.jsonl" "LuSeg, 6 epochs=reports/train/short-luseg-6ep.jsonl" ...
