@@ -45,7 +45,7 @@ class GatedTiny(nn.Module):
 """
 
 
-def wait_until(condition, procs, what: str, timeout: float = 90.0) -> None:
+def wait_until(condition, procs, what: str, timeout: float = 120.0) -> None:
     """Poll `condition` until it holds; fail early when one of `procs` ends, or after `timeout` seconds."""
     deadline = time.time() + timeout
     while not condition():

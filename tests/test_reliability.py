@@ -12,14 +12,13 @@ import os
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
 import torch
 import yaml
 from conftest import TINY_RECIPE, TinyRGBD
-from processes import gated_model_source
+from processes import gated_model_source, lock_pid, wait_until
 
 import luseg.training.trainer
 from luseg.cli import main
@@ -93,22 +92,7 @@ def start(driver: Path, args: list[str], gate: Path) -> subprocess.Popen:
 
 def holder(run: Path) -> int | None:
     """The PID written in a run folder's lock file (read only: the test never takes the lock)."""
-    try:
-        text = (run / ".lock").read_text().strip()
-    except FileNotFoundError:
-        return None
-    return int(text) if text.isdigit() else None
-
-
-def wait_until(condition, procs, what: str, timeout: float = 120.0) -> None:
-    deadline = time.time() + timeout
-    while not condition():
-        for p in procs:
-            if p.poll() is not None:
-                raise AssertionError(f"{what}: a process ended early: {p.communicate()}")
-        if time.time() > deadline:
-            raise AssertionError(f"{what}: timed out")
-        time.sleep(0.05)
+    return lock_pid(run / ".lock")
 
 
 def snapshot(folder: Path) -> dict[str, tuple[int, int]]:
