@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU runtime rows for Table V / the runtime column of Table IV (issue 7 item 4).
+# GPU runtime rows for Table V / the runtime column of Table IV (docs/tables.md#runtime).
 #
 # Runs `luseg bench` on one CUDA GPU for the four methods at the paper's settings (profile `paper`:
 # LuSeg Stage II with ResNet-152, InconSeg ResNet-152, PotCrackSeg-2B, CLFT-Base), all at 480x640,

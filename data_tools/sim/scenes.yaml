@@ -1,11 +1,11 @@
-# LunarSeg-sim scene presets (specs/simulator.md §2.7, §3, §5). Copy this file, change what you need and pass
+# LunarSeg-sim scene presets (docs/simulator.md). Copy this file, change what you need and pass
 # it with `luseg simulate --config my.yaml`: your file is deep-merged over this one, so it only needs the keys
 # you change. Ranges are [low, high] and are sampled uniformly per terrain from the terrain's own seed.
 #
 # A scene family = one `illumination` block + one `surface` block (+ its own overrides under `families`).
 
 defaults:
-  camera:                     # LESS `front_center_custom` (spec §1.1): 640x480, 90 deg horizontal FOV
+  camera:                     # LESS `front_center_custom` (docs/simulator.md#camera): 640x480, 90 deg horizontal FOV
     width: 640
     height: 480
     hfov_deg: 90.0
@@ -18,27 +18,27 @@ defaults:
     coarse_texel_m: 0.25
     crossover_m: 2.0          # wavelength where the fBm moves from the coarse to the fine tile
     edge_taper_m: 1.6         # fine-only detail fades out over this band at the fine tile edge
-    hurst: [0.7, 0.8]         # fBm Hurst exponent H (spec §2.6)
+    hurst: [0.7, 0.8]         # fBm Hurst exponent H (docs/simulator.md#terrain)
     nu_1m: [0.02, 0.03]       # RMS height difference at 1 m lag, metres
     albedo: [0.08, 0.16]      # normal albedo of the regolith (maria ~0.07-0.10, highlands ~0.11-0.20)
     albedo_noise: 0.07        # relative multi-scale albedo variation
     detail_m: 0.00625         # texel of the tiled sub-texel detail texture for the near field
   craters:
-    trask_scale: 0.3          # x Trask equilibrium N(>D) = 0.0794 D^-2 m^-2 (spec §2.1)
+    trask_scale: 0.3          # x Trask equilibrium N(>D) = 0.0794 D^-2 m^-2 (docs/simulator.md#craters)
     diameter_m: [0.5, 8.0]
     large_count: [0, 0]       # extra large craters placed ahead of the rover
     large_diameter_m: [5.0, 20.0]
     view_count: [6, 10]       # extra craters placed in the camera's view (obstacle pixels per frame)
     view_diameter_m: [0.8, 3.0]
     large_fresh_fraction: 0.5 # share of the large craters that are fresh (sharp rims, shadowed bowls)
-    fresh_fraction: 0.1       # share of fresh craters (sigma/D < 0.03); the rest are diffused (spec §2.3)
+    fresh_fraction: 0.1       # share of fresh craters (sigma/D < 0.03); the rest are diffused (docs/simulator.md#craters)
     degraded_sigma: [0.06, 0.3]
     fresh_depth_ratio: [0.10, 0.15]   # rim-to-floor d/D of small fresh craters (Stopar 2017)
     ellipticity: [0.85, 1.0]  # minor/major axis ratio
     rim_jitter: 0.04          # relative amplitude of the rim-radius harmonics (k = 2..5)
     ejecta_albedo: 0.25       # fresh craters: albedo x (1 + this) near the rim, fading out by ~3 R
   rocks:
-    model: viper              # viper | haworth | intercrater | golombek (spec §2.4)
+    model: viper              # viper | haworth | intercrater | golombek (docs/simulator.md#rocks)
     golombek_k: 0.03          # total rock area fraction, golombek model only
     density_scale: 1.0
     diameter_m: [0.05, 1.0]
@@ -65,19 +65,19 @@ defaults:
   sun:
     elevation_deg: [25.0, 60.0]
     azimuth_from_heading_deg: [50.0, 310.0]   # keeps the sun out of the 90 deg view
-    min_lit_fraction: 0.5     # re-draw the sun (up to 8 times) when less of the view is lit (spec §5.7)
+    min_lit_fraction: 0.5     # re-draw the sun (up to 8 times) when less of the view is lit (docs/simulator.md#illumination)
   render:
     r_min_m: 0.8               # nothing taller than the corridor rule allows stands closer to the camera
     r_fine_max_m: 45.0
     dr_min_m: 0.0125          # half a texel
-    dr_max_m: 0.15            # caps the range step so small rocks are not stepped over (spec §5.7)
+    dr_max_m: 0.15            # caps the range step so small rocks are not stepped over (docs/simulator.md#rendering)
     far_growth: 0.012         # relative range step on the far-field tile
     far_range_m: 5000.0       # one last sample: the mean plane, so the horizon is always closed
   photometry:
     model: lunar_lambert      # lunar_lambert | hapke
     opposition_b0: 0.5        # shadow-hiding surge amplitude (applied to both models)
     opposition_h: 0.07
-    fill: 0.02                # interreflection from lit terrain, fraction of direct (spec §3.3)
+    fill: 0.02                # interreflection from lit terrain, fraction of direct (docs/simulator.md#illumination)
     penumbra: true            # sun disc (0.53 deg) softening of shadow edges
     hapke: {w: 0.32357, b: 0.23955, c: 0.30452, bs0: 1.80238, hs: 0.07145, phi: 0.3, theta_bar_deg: 23.4}
   sensor:
@@ -94,7 +94,7 @@ defaults:
     prnu: 0.005
     row_noise: 0.002
   labels:
-    clearance_m: 0.10         # h_pos = d_neg (spec §6.2); `--clearance-m` overrides
+    clearance_m: 0.10         # h_pos = d_neg (docs/simulator.md#labels); `--clearance-m` overrides
   mix: {LR: 1650, LF: 1270, HR: 1144, HF: 812}                 # paper's scene proportions
   splits: {train: 3085, validation: 1028, test: 1030}          # paper's split proportions
 

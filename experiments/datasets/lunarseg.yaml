@@ -1,5 +1,5 @@
 # LunarSeg: the real release of the LuSeg paper (LESS simulator, 5143 frames at 640x480, scenes HF/HR/LF/LR;
-# spec luseg.md §7). Not downloadable from the project's machines: a user who has it points a sweep at it
+# docs/tables.md#datasets). Not downloadable from the project's machines: a user who has it points a sweep at it
 #   luseg sweep experiments/sweeps/main.yaml --dataset lunarseg --data /path/to/LunarSeg --runs-root runs-lunarseg
 # (a separate runs root: run ids hash the config, not the data, so one runs root holds one dataset).
 #

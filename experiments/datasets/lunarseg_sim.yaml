@@ -1,5 +1,5 @@
 # LunarSeg-sim: the project's simulator output (`luseg simulate`, data_tools), in the LunarSeg layout
-# (DESIGN §3.1). Read by `luseg sweep` (luseg/experiment/datasets.py) and named in every table's header.
+# (docs/tables.md#datasets). Read by `luseg sweep` (luseg/sweep/datasets.py) and named in every table's header.
 #
 # Schema of experiments/datasets/*.yaml:
 #   name:      the name the tables print
@@ -10,7 +10,7 @@
 #     root:      dataset folder (relative to the working folder); `luseg sweep --data ROOT` replaces it
 #     data:      optional extra data.* settings for every run (e.g. size); most come from the profile
 #     simulate:  (simulated only) the generator's arguments: `luseg simulate --out <root>` followed by
-#                `--<key> <value>` for each entry (luseg.experiment.datasets.simulate_hint prints that line);
+#                `--<key> <value>` for each entry (luseg.sweep.datasets.simulate_hint prints that line);
 #                size is HEIGHTxWIDTH like every --size flag (luseg.data.size).
 #                Frames are split terrain-disjoint in the paper's 3085:1028:1030 proportions.
 # The generator's own record of what it made (seed, frames, size; <root>/meta/dataset.json when the

@@ -1,5 +1,5 @@
-# CLFT (Claud1234/CLFT, T-IV 2024), specs/baselines.md §3; code: baselines/clft.py. Run as the paper describes
-# (CLFT-as-described, spec §3.12): one shared ViT over RGB and a 3-channel depth image. `paper` = CLFT-Base
+# CLFT (Claud1234/CLFT, T-IV 2024), docs/methods.md#clft; code: baselines/clft.py. Run as the paper describes
+# (CLFT-as-described): one shared ViT over RGB and a 3-channel depth image. `paper` = CLFT-Base
 # (ViT-B/16, hooks 2/5/8/11, 256-channel decoder). smoke/cpu use smaller, NON-paper sizes (documented below).
 model:
   name: clft
@@ -19,7 +19,7 @@ model:
   as_coded: false           # true = the public code: only the depth tensor goes through the ViT
   resample_dim: 256
   img_size: 384             # grid of the stored position embedding (24x24, as the 384-pixel checkpoints)
-  pretrained: null          # local timm-format ViT state_dict; null = timm's random init (spec §3.10)
+  pretrained: null          # local timm-format ViT state_dict; null = timm's random init
 recipes:
   reference: recipes/clft_reference.yaml
   improved: recipes/clft_improved.yaml

@@ -1,4 +1,4 @@
-# InconSeg baseline (lab-sun/InconSeg; spec baselines.md §1): two ResNet encoders, two decoders with
+# InconSeg baseline (lab-sun/InconSeg; docs/methods.md#inconseg): two ResNet encoders, two decoders with
 # additive skips, depth->RGB sum at 1/16 and 1/8, Residual-Guided Fusion at 1/4, 1/2 and full size.
 model:
   name: inconseg

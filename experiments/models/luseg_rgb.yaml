@@ -1,11 +1,11 @@
-# LuSeg Stage I (reference LuSeg_RGB; spec luseg.md §1.5): RGB ResNet encoder + five up-blocks with
+# LuSeg Stage I (reference LuSeg_RGB; docs/methods.md#luseg-stage-i): RGB ResNet encoder + five up-blocks with
 # concatenated skips, Lovász-Softmax loss. Its checkpoint is the frozen teacher of Stage II (`luseg`).
 model:
   name: luseg_rgb
   encoder_depth: 152
   num_classes: 3
   pretrained: null          # local torchvision ResNet state_dict file (e.g. resnet152-*.pth); null = random
-  logits_bn_relu: true      # reference quirk: BN+ReLU on the logits (spec §1.4)
+  logits_bn_relu: true      # reference quirk: BN+ReLU on the logits (docs/methods.md#luseg-stage-i)
   lovasz_classes: present
   lovasz_per_image: false
   ignore_index: 255

@@ -1,14 +1,14 @@
-# PotCrackSeg (lab-sun/PotCrackSeg, T-IV 2024), specs/baselines.md §2; code: baselines/potcrackseg.py.
+# PotCrackSeg (lab-sun/PotCrackSeg, T-IV 2024), docs/methods.md#potcrackseg; code: baselines/potcrackseg.py.
 # `paper` = PotCrackSeg-2B as train.py builds it. smoke/cpu use smaller, NON-paper sizes (documented below).
 model:
   name: potcrackseg
   backbone: b2            # MiT-B2 = PotCrackSeg-2B (train.py default); b4 = the released PotCrackSeg-4B
-  embed_dim: 512          # All-MLP embedding dim E (spec §2.2)
-  pretrained: null        # local SegFormer ImageNet-1k mit_b2.pth; null = the random init of spec §2.1
+  embed_dim: 512          # All-MLP embedding dim E
+  pretrained: null        # local SegFormer ImageNet-1k mit_b2.pth; null = random init
   drop_path_rate: 0.1
-  drop_path_quirk: true   # the code's constant stage-2 drop-path rate (spec §2.1)
+  drop_path_quirk: true   # the code's constant stage-2 drop-path rate
   rgb_norm: none          # reference: RGB /255 only (ImageNet normalisation defined, never applied)
-  aux_weight: 0.5         # total = 0.5 · L_aux + L_main (spec §2.5)
+  aux_weight: 0.5         # total = 0.5 · L_aux + L_main
   bn_eps: 1.0e-3
   bn_momentum: 0.1
 recipes:

@@ -1,6 +1,6 @@
 # CLFT, improved: the reference recipe (clft_reference.yaml) plus
 #   - the project's full augmentation set (flip, scale-crop, brightness/contrast);
-#   - data.depth_mode: metric and model.depth_input: xyz — the XYZ image of spec §3.12 from the camera
+#   - data.depth_mode: metric and model.depth_input: xyz — the XYZ image (docs/methods.md#clft) from the camera
 #     intrinsics, geometric only with metric depth (with `max` each image would be at its own scale).
 train:
   epochs: 400

@@ -1,4 +1,4 @@
-# CLFT as coded (tools/trainer.py, config.json; specs/baselines.md §3.8, adapted per §3.12): one Adam over all
+# CLFT as coded (tools/trainer.py, config.json; docs/methods.md#clft, run as described there): one Adam over all
 # parameters, lr 8e-5, betas (0.9, 0.999), no weight decay; lr·0.99^epoch (set at the start of each epoch);
 # no warm-up, no gradient clipping, FP32; up to 400 epochs, batch 24. Class-weighted CE (model.class_weights).
 # Augmentation: CLFT's own recipe flips (p 0.5), random-resized-crops (p 0.3) and rotates (p 0.4); the

@@ -1,4 +1,4 @@
-# InconSeg with the documented fixes (spec baselines.md §1.7, §1.9); deviations from
+# InconSeg with the documented fixes (docs/methods.md#inconseg-improved); deviations from
 # recipes/inconseg_reference.yaml, one named switch each:
 #   data.augment          on (the reference builds flip + crop but never applies them)
 #   model.logits_bn_relu  false (the last up-block of each decoder ends in BN+ReLU, so the depth logits

@@ -1,7 +1,7 @@
-# InconSeg as coded (trainInconSeg_with_RGB_Depth.py; spec baselines.md §1.7): SGD 0.01 / 0.9 / 5e-4 on
+# InconSeg as coded (trainInconSeg_with_RGB_Depth.py; docs/methods.md#inconseg): SGD 0.01 / 0.9 / 5e-4 on
 # all parameters (BN and biases included), x0.95 per epoch, 200 epochs, batch 2 (train and eval; the
 # decoder's BatchNorm1d needs >= 2), no augmentation, RGB /255, depth / per-image max. Checkpoint
-# selection on validation mIoU (project rule, §1.10), not on the test split as the reference.
+# selection on validation mIoU (project rule, docs/tables.md#checkpoints), not on the test split as the reference.
 train:
   epochs: 200
   batch_size: 2

@@ -1,11 +1,11 @@
-# LuSeg Stage II with the documented fixes of the reference recipe (spec luseg.md §4.3, §9.2, §11.3).
+# LuSeg Stage II with the documented fixes of the reference recipe (docs/methods.md#luseg-improved).
 # Each deviation from recipes/luseg_stage2_reference.yaml is one named switch:
-#   data.augment          on: the reference builds flip + crop but never applies them (§4.3); here
+#   data.augment          on: the reference builds flip + crop but never applies them; here
 #                         flip / zoom-crop act on rgb, depth and label together, photometric on RGB only
-#   model.logits_bn_relu  false: the reference's BN+ReLU head makes the logits non-negative (§1.4), so a
+#   model.logits_bn_relu  false: the reference's BN+ReLU head makes the logits non-negative, so a
 #                         class can never be pushed below 0 and every negative pre-activation gets no
 #                         gradient; a plain linear head (transposed conv) is the standard choice
-#   train.batch_size      4: the README's command; NT-Xent negatives are the other batch items (§2.3),
+#   train.batch_size      4: the README's command; NT-Xent negatives are the other batch items (docs/methods.md#cdfm),
 #                         batch 2 leaves one negative per anchor
 train:
   epochs: 60

@@ -1,8 +1,8 @@
-# LuSeg Stage I (and the depth-only ablation) with the documented fixes (spec luseg.md §4.3, §11.3);
+# LuSeg Stage I (and the depth-only ablation) with the documented fixes (docs/methods.md#luseg-improved);
 # deviations from recipes/luseg_stage1_reference.yaml, one named switch each:
-#   data.augment          on (the reference never applies its augmentation, §4.3)
+#   data.augment          on (the reference never applies its augmentation)
 #   model.logits_bn_relu  false (the BN+ReLU head keeps logits >= 0 and kills gradients of negative
-#                         pre-activations, §1.4)
+#                         pre-activations)
 # A Stage II `improved` run should use a Stage I teacher trained with this recipe.
 train:
   epochs: 200

@@ -1,4 +1,4 @@
-# LuSeg Stage I as coded (train_RGB.py; spec luseg.md §4.1): SGD 0.01 / 0.9 / 5e-4, x0.95 per epoch,
+# LuSeg Stage I as coded (train_RGB.py; docs/methods.md#luseg-stage-i): SGD 0.01 / 0.9 / 5e-4, x0.95 per epoch,
 # 200 epochs, batch 4, no augmentation, RGB /255, depth / per-image max.
 train:
   epochs: 200

@@ -1,4 +1,4 @@
-# LuSeg Stage II as coded (train_TS.py; spec luseg.md §3, §4.1): SGD 0.01 / 0.9 / 5e-4 on all
+# LuSeg Stage II as coded (train_TS.py; docs/methods.md#luseg-stage-ii): SGD 0.01 / 0.9 / 5e-4 on all
 # parameters, x0.95 per epoch, 60 epochs, batch 2 (the argparse default; the README's command uses 4),
 # Lovász + 1.0 * NT-Xent (tau 0.5), no augmentation, RGB /255, depth / per-image max.
 train:

@@ -1,4 +1,4 @@
-# PotCrackSeg as coded (train.py + config.py; specs/baselines.md §2.6): AdamW 6e-5, betas (0.9, 0.999),
+# PotCrackSeg as coded (train.py + config.py; docs/methods.md#potcrackseg): AdamW 6e-5, betas (0.9, 0.999),
 # weight decay 5e-4 on conv/linear weights and none on norms and biases; per-iteration warm-up over 10 epochs
 # then poly 0.9 (lr = base·t/T_w, then base·(1 − t/T)^0.9; warmup_ratio 0 starts the ramp at 0 — the code's
 # quirk of a first step at the full base lr is not reproduced); 500 epochs, batch 2, no augmentation

@@ -1,4 +1,4 @@
-# Table IV: modality / CDFM ablation with the runtime column (luseg.md §2, §11.2), plus the
+# Table IV: modality / CDFM ablation with the runtime column (docs/methods.md#cdfm), plus the
 # contrast-source row: the paper contrasts the Stage II *depth* encoder with the frozen Stage I RGB
 # encoder (contrast_source: depth, the default); the reference code contrasts the Stage II *RGB* encoder.
 #

@@ -1,6 +1,6 @@
-# Table I: the four methods on the LunarSeg(-sim) test split (issue 6; DESIGN §3.7).
+# Table I: the four methods on the LunarSeg(-sim) test split (docs/tables.md#tables).
 #
-# Sweep schema (luseg/experiment/spec.py; `luseg sweep FILE --profile P --dry-run` shows the expansion):
+# Sweep schema (luseg/sweep/spec.py; `luseg sweep FILE --profile P --dry-run` shows the expansion):
 #   name:      runs folder <runs-root>/<name>/<run_id>/ (default: the file stem)
 #   table:     the report table it feeds: main | per_scene | npo | ablation | runtime
 #   dataset:   a file stem in experiments/datasets/ (or {profile: stem})

@@ -1,4 +1,4 @@
-# Table III: the four methods on NPO (InconSeg's negative/positive obstacle dataset, baselines.md §4).
+# Table III: the four methods on NPO (InconSeg's negative/positive obstacle dataset, docs/tables.md#datasets).
 # Runs only when `luseg sweep ... --npo-root ROOT` is given (NPO cannot be downloaded from the project's
 # machines); without it the sweep is skipped and Table III says how to make the runs.
 #

@@ -1,9 +1,9 @@
-# Table V (and the runtime column of Table IV): inference latency from `luseg bench` (issue 7).
+# Table V (and the runtime column of Table IV): inference latency from `luseg bench` (docs/tables.md#runtime).
 # `luseg sweep runtime.yaml --profile P` runs, once per profile,
 #   luseg bench --model <models> --profile P --size HxW --batch B --runs N --precision <list> --json FILE
 # into <runs-root>/runtime/bench-<P>.json (skipped when that file exists; delete it to measure again).
 # The report also reads bench JSON files under reports/bench/ (e.g. GPU rows from experiments/gpu_bench.sh).
-# The paper's protocol is batch 1, fp32, forward pass only (luseg.md §6); latency on a shared machine is
+# The paper's protocol is batch 1, fp32, forward pass only (docs/tables.md#runtime); latency on a shared machine is
 # noisy: compare rows from one file and one device only.
 #
 # Sweep schema: see the top of experiments/sweeps/main.yaml. Here:
