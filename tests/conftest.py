@@ -167,17 +167,18 @@ def assert_refused(capsys, base: list[str], cases: list[tuple[list[str], str]]) 
 
 
 @pytest.fixture(autouse=True)
-def torch_fast_form(request, monkeypatch):
-    """Tests see the torch fast path (bf16 where native, else fp32) on every CPU, so a VNNI machine
-    (where `fast` picks ONNX Runtime int8) runs the same tests; tests of the choice itself are marked
-    `real_cpu_form`, and the ones that need int8 patch it themselves."""
+def torch_fast_form(request, monkeypatch, tmp_path_factory):
+    """`fast` on a CPU measures its forms and caches the choice in the user's cache folder: tests get a
+    cache file of their own, and see the torch fast path (bf16 where native, else fp32) forced, so that
+    no test pays for a measurement and every CPU runs the same tests. Tests of the choice itself are
+    marked `real_cpu_form`, and the ones that need another form force it themselves."""
+    monkeypatch.setenv("LUSEG_FAST_CACHE", str(tmp_path_factory.mktemp("cache") / "fast_forms.json"))
     if request.node.get_closest_marker("real_cpu_form"):
+        monkeypatch.delenv("LUSEG_FAST_FORM", raising=False)
         return
     from luseg.hardware import native_bf16
-    from luseg.inference import ort_form
 
-    form = ("bf16", "native bf16 (tests)") if native_bf16("cpu") else ("fp32", "torch fast path (tests)")
-    monkeypatch.setattr(ort_form, "best_cpu_form", lambda: form)
+    monkeypatch.setenv("LUSEG_FAST_FORM", "torch_bf16_cl" if native_bf16("cpu") else "torch_fp32_cl")
 
 
 def random_weight_run(tmp_path, n_train: int, n_test: int, size: tuple[int, int] = (64, 64)):

@@ -205,3 +205,41 @@ def test_parity_route_on_a_run_folder(tmp_path, capsys):
     assert res["miou_delta"] == pytest.approx(100 * (res["miou_fast"] - res["miou_reference"]))
     assert res["fast"]["folded"] > 0 and res["targets"] == {"same_class": 0.995, "miou_delta_points": 0.2}
     assert sum(map(sum, res["confusion_reference"])) == sum(map(sum, res["confusion_fast"])) > 0
+
+
+def test_interleaved_rows_are_timed_side_by_side(tmp_path, capsys):
+    out = tmp_path / "rows.json"
+    base = ["bench", "--model", "luseg_rgb", "--profile", "smoke", "--size", "64x64", "--threads", "1"]
+    args = [*base, "--precision", "fp32,fp32_cl,fast", "--runs", "3", "--warmup", "1", "--interleave"]
+    assert main([*args, "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())
+    assert [r["precision"] for r in rows] == ["fp32", "fp32_cl", "fast"]
+    assert all(r["interleaved"] and len(r["latencies_ms"]) == 3 for r in rows)
+    assert len({tuple(r["load_avg_1m"]) for r in rows}) == 1  # one stretch of time for all three
+    assert all("every interleaved form loaded" in r["peak_mem_kind"] for r in rows)
+    assert rows[1]["channels_last"] and not rows[0]["channels_last"]  # fp32_cl had its own copy
+    assert rows[2]["fast_form"].startswith("torch_") and rows[2]["fast_form_why"] == "forced"  # conftest
+    capsys.readouterr()
+    assert main([*base, "--precision", "fp32,fp32", "--interleave"]) == 2
+    assert "--interleave: a precision is given twice" in capsys.readouterr().err
+
+
+@pytest.mark.real_cpu_form
+def test_the_fast_row_names_the_form_it_measured_then_reuses_it(tmp_path, capsys):
+    out = tmp_path / "rows.json"
+    args = ["bench", "--model", "luseg_rgb", "--profile", "smoke", "--size", "64x64", "--threads", "1"]
+    args += ["--runs", "2", "--warmup", "1", "--interleave", "--json", str(out)]
+    assert main([*args, "--precision", "fp32,fast"]) == 0
+    fp32, fast = json.loads(out.read_text())
+    choice = fast["fast_choice"]
+    assert "fast_form" not in fp32 and "fast_choice" not in fp32
+    assert fast["fast_form_why"] == "measured" and fast["fast_form"] == choice["form"]
+    assert {"eager_fp32", "torch_fp32_nchw", "torch_fp32_cl"} <= set(choice["median_ms"])
+    key = choice["key"]
+    assert key["model"].startswith("luseg_rgb:") and key["inputs"]["rgb"] == [1, 3, 64, 64]
+    assert key["cpu_flags"] == fast["hardware"]["cpu_flags"] and choice["cost_s"] > 0
+    assert f"[{fast['fast_form']}, measured: " in capsys.readouterr().out
+    assert main([*args, "--precision", "fast"]) == 0
+    (again,) = json.loads(out.read_text())
+    assert again["fast_form"] == fast["fast_form"] and again["fast_form_why"] == "cached"
+    assert again["fast_choice"]["median_ms"] == choice["median_ms"]

@@ -1,5 +1,5 @@
-"""The fast path's choice per CPU (luseg.inference.ort_form): bf16 where native, ONNX
-Runtime int8 where the CPU has VNNI but no native bf16, fp32 folding elsewhere — and the int8 form itself."""
+"""The forms `fast` measures on each CPU (luseg.inference.cpu_forms): bf16 only where native, ONNX Runtime
+int8 only where the CPU has VNNI — and the int8 form itself."""
 
 from __future__ import annotations
 
@@ -16,50 +16,48 @@ from torch import nn
 
 from luseg.cli import main
 from luseg.errors import LusegError
-from luseg.inference import ort_form
+from luseg.inference.cpu_forms import FORMS, candidates
 from luseg.inference.onnx import export_onnx, run_logits, session
 from luseg.inference.onnx_int8 import gate_nodes, parse_fp32_parts, quantize_int8, stem_nodes
 from luseg.inference.ort_form import REFERENCE_ARITHMETIC
 from luseg.inference.precision import prepared
 
 CPU = torch.device("cpu")
-MACHINES = {  # relevant /proc/cpuinfo flags, native bf16 -> the form `fast` must take
-    "Sapphire Rapids (AMX)": (["avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16", "amx_int8"], True, "bf16"),
-    "Ice Lake (AVX-512 VNNI, no bf16)": (["avx2", "avx512f", "avx512_vnni"], False, "int8"),
-    "Alder Lake (AVX-VNNI)": (["avx2", "avx_vnni"], False, "int8"),
-    "Zen 2 (AVX2 only)": (["avx2"], False, "fp32"),
+EAGER_AND_TORCH = ("eager_fp32", "torch_fp32_nchw", "torch_fp32_cl")
+MACHINES = {  # relevant /proc/cpuinfo flags, native bf16 -> the forms `fast` measures there
+    "Sapphire Rapids (AMX)": (["avx2", "avx512f", "avx512_vnni", "avx512_bf16", "amx_bf16", "amx_int8"], True,
+                              (*EAGER_AND_TORCH, "torch_bf16_nchw", "torch_bf16_cl", "ort_fp32", "ort_int8")),
+    "Ice Lake (AVX-512 VNNI, no bf16)": (["avx2", "avx512f", "avx512_vnni"], False,
+                                         (*EAGER_AND_TORCH, "ort_fp32", "ort_int8")),
+    "Alder Lake (AVX-VNNI)": (["avx2", "avx_vnni"], False, (*EAGER_AND_TORCH, "ort_fp32", "ort_int8")),
+    "Zen 2 / Zen 3 (AVX2 only)": (["avx2"], False, (*EAGER_AND_TORCH, "ort_fp32")),
 }  # fmt: skip
 
 
-@pytest.mark.real_cpu_form
 @pytest.mark.parametrize("machine", sorted(MACHINES))
-def test_the_choice_follows_the_flags(machine, monkeypatch):
+def test_the_candidates_follow_the_flags(machine):
     flags, bf16, expected = MACHINES[machine]
-    monkeypatch.setattr(ort_form, "cpu_features", lambda: flags)
-    monkeypatch.setattr(ort_form, "native_bf16", lambda device="cpu": bf16)
-    form, why = ort_form.best_cpu_form()
-    assert form == expected and why
+    names, left_out = candidates(flags, bf16, onnxruntime=True)
+    assert names == expected
+    assert set(names) | set(left_out) == set(FORMS) and not set(names) & set(left_out)
+    assert all(left_out.values())  # every form not tried says why
 
 
-@pytest.mark.real_cpu_form
-def test_vnni_without_onnxruntime_stays_on_the_torch_path(monkeypatch):
-    monkeypatch.setattr(ort_form, "cpu_features", lambda: ["avx2", "avx512_vnni"])
-    monkeypatch.setattr(ort_form, "native_bf16", lambda device="cpu": False)
-    monkeypatch.setattr(ort_form.importlib.util, "find_spec", lambda name: None)
-    assert ort_form.best_cpu_form() == (
-        "fp32",
-        "avx512_vnni but onnxruntime is not installed (the `onnx` extra)",
-    )
+def test_without_onnxruntime_only_eager_and_torch_are_candidates():
+    names, left_out = candidates(["avx2", "avx512_vnni"], False, onnxruntime=False)
+    assert names == EAGER_AND_TORCH
+    assert left_out["ort_int8"] == left_out["ort_fp32"] == "onnxruntime is not installed"
 
 
-def test_fast_takes_the_int8_form_where_it_is_chosen(monkeypatch):
-    monkeypatch.setattr(ort_form, "best_cpu_form", lambda: ("int8", "avx512_vnni without native bf16"))
+def test_fast_takes_the_int8_form_where_it_is_forced(monkeypatch):
+    monkeypatch.setenv("LUSEG_FAST_FORM", "ort_int8")
     torch.manual_seed(0)
     model = Tiny().eval()
     batch = {"rgb": torch.rand(2, 3, 32, 32), "depth": torch.rand(2, 1, 32, 32)}
     with prepared("fast", model, batch, CPU) as (fn, inputs, facts):
         got = fn(inputs)["logits"]
-    assert facts["fast_form"] == "int8" and facts["int8"]["format"] == "QDQ" and "fast" not in facts
+    assert facts["fast_form"] == "ort_int8" and facts["fast_form_why"] == "forced"
+    assert facts["int8"]["format"] == "QDQ" and "fast" not in facts
     with torch.no_grad():
         ref = model(batch)["logits"]
     assert got.shape == ref.shape and got.dtype == torch.float32

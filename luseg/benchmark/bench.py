@@ -3,7 +3,9 @@
 Protocol: the model in eval mode under inference_mode; one random
 batch prepared on the device beforehand in the setting's dtype and memory format (loading, copies to
 the device, argmax and the confusion matrix are outside the timing, as in the reference demo);
-`--warmup` untimed forwards, then `--runs` forwards timed one by one (`luseg.benchmark.measure`).
+`--warmup` untimed forwards, then `--runs` forwards timed one by one (`luseg.benchmark.measure`), each
+precision in its own block, or with `--interleave` all of them prepared at once and timed round-robin
+(one forward of each per round: side by side, which a busy machine needs).
 Weights are random (`luseg.benchmark.synthetic`); every row says `weights: random`.
 
 Cost columns: `params` = parameters of the inference network (`model.parameters()`; the LuSeg Stage II
@@ -13,7 +15,9 @@ before and after it (a busy machine makes CPU numbers noisy).
 
 Precisions: the bench forms of `luseg.inference.precision.PRECISIONS` (fp32, fp32_cl, tf32, bf16,
 fast_fp32, fast, fast_compile, cuda_graphs, onnxruntime, onnxruntime_int8; `int8_reference` only with
-`--parity`). `run_bench` is the programmatic entry (the sweep calls
+`--parity`). `fast` on a CPU is the form measured for this machine, model and size, or cached
+(`luseg.inference.choice`; `--fast-form`): its row names it (`fast_form`, `fast_form_why`) and keeps
+what was measured (`fast_choice`: every candidate's median and spread, parity, what was left out). `run_bench` is the programmatic entry (the sweep calls
 it); `--parity RUN` instead compares fp32 eager with `fast` on a trained run's split
 (`luseg.benchmark.parity`).
 """
@@ -22,15 +26,19 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import copy
 import dataclasses
+import functools
 import os
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
+from torch import nn
 
+from luseg.benchmark.bench_rows import add_speedups, format_table, progress_line
 from luseg.benchmark.measure import (
     GMACS_NOTE,
     PeakMemory,
@@ -38,6 +46,7 @@ from luseg.benchmark.measure import (
     latency_stats,
     measured_on,
     time_forward,
+    time_round_robin,
     timestamp,
 )
 from luseg.benchmark.parity import format_parity, run_parity
@@ -46,6 +55,9 @@ from luseg.config import parse_overrides, resolve
 from luseg.data.size import SIZE_HELP, parse_size, size_text
 from luseg.distributed import pick_device
 from luseg.errors import LusegError
+from luseg.inference.choice import MODES, mode_of
+from luseg.inference.choice_cache import config_id
+from luseg.inference.cpu_forms import FORMS
 from luseg.inference.fold import probe_batch
 from luseg.inference.onnx_int8 import DEFAULT_FP32, add_int8_fp32_flag, parse_fp32_parts
 from luseg.inference.precision import PRECISIONS, lookup, names, prepared
@@ -53,6 +65,8 @@ from luseg.inference.trace import graph_digest
 from luseg.models.registry import build_model
 from luseg.runs import write_json
 
+# facts of a prepared form that its row keeps (`luseg.inference.precision.prepared`)
+ROW_FACTS = ("fast_form", "fast_form_why", "fast_choice", "onnxruntime", "opset", "int8")
 REQUIRED_KEYS = (
     "model",
     "size",
@@ -132,6 +146,8 @@ class BenchOptions:
     note: str | None = None  # free text stored in every row (e.g. "machine busy: other jobs running")
     threads: int | None = None  # torch CPU threads during the bench (None: leave torch's)
     int8_fp32: tuple[str, ...] = DEFAULT_FP32  # int8 forms: parts kept in fp32 (onnx_int8.FP32_PARTS)
+    fast_form: str | None = None  # `fast` on a CPU: auto, measure or a form (None: $LUSEG_FAST_FORM or auto)
+    interleave: bool = False  # time the precisions round-robin, all prepared at once, instead of in blocks
 
 
 def _checked(opts: BenchOptions) -> tuple[BenchOptions, torch.device]:
@@ -144,7 +160,11 @@ def _checked(opts: BenchOptions) -> tuple[BenchOptions, torch.device]:
         if value is not None and value < low:
             raise LusegError(f"{flag} {value}: must be >= {low}")
     device = pick_device(opts.device)
-    return dataclasses.replace(opts, precisions=check_precisions(opts.precisions, device)), device
+    precisions = check_precisions(opts.precisions, device)
+    if opts.interleave and len(set(precisions)) < len(precisions):
+        raise LusegError(f"--interleave: a precision is given twice in {','.join(precisions)}")
+    mode_of(opts.fast_form)  # a bad --fast-form or LUSEG_FAST_FORM fails here, before any row
+    return dataclasses.replace(opts, precisions=precisions), device
 
 
 @contextlib.contextmanager
@@ -171,7 +191,7 @@ def _bench_model(
     progress: Callable[[str], None],
     experiments: Path | None,
 ) -> list[dict[str, Any]]:
-    """The rows of one model (one per precision), measured one after the other in this process."""
+    """The rows of one model (one per precision), measured in this process (in blocks, or interleaved)."""
     label, name, model_overrides = parse_model(spec)
     overrides = parse_overrides([*opts.overrides, *model_overrides])
     kwargs = {"experiments": experiments} if experiments is not None else {}
@@ -206,13 +226,14 @@ def _bench_model(
         "warmup": opts.warmup,
         "note": opts.note,
     }
+    measured = _interleaved if opts.interleave else _in_blocks
+    prepare = functools.partial(
+        _prepared, batch=batch, device=device, opts=opts, progress=progress,
+        model_id=config_id(cfg["model"]["name"], cfg["model"]),
+    )  # fmt: skip
     rows = []
-    for precision in opts.precisions:
+    for precision, times, mem, extra, load in measured(model, prepare, opts, device):
         record = PRECISIONS[precision]
-        load_before = os.getloadavg()[0]
-        with prepared(record, model, batch, device, int8_fp32=opts.int8_fp32) as (fn, inputs, extra):
-            with PeakMemory(device) as mem:
-                times = time_forward(fn, inputs, opts.runs, opts.warmup, device)
         row = {
             **common,
             "precision": precision,
@@ -222,85 +243,70 @@ def _bench_model(
             "peak_mem_mb": mem.peak_mb,
             "peak_mem_kind": mem.kind,
             "fast": extra.get("fast"),
-            **{
-                k: extra[k]
-                for k in ("fast_form", "fast_form_why", "onnxruntime", "opset", "int8")
-                if k in extra
-            },
+            **{k: extra[k] for k in ROW_FACTS if k in extra},
+            "interleaved": opts.interleave,
             "hardware": measured_on(device),
             "date": timestamp(),
-            "load_avg_1m": [load_before, os.getloadavg()[0]],
+            "load_avg_1m": load,
         }
         rows.append(row)
-        progress(_progress_line(row))
+        progress(progress_line(row))
     del model
     return rows
 
 
-def _progress_line(row: Mapping[str, Any]) -> str:
-    fast = row.get("fast")
-    note = ""
-    if fast:
-        note = f"  [folded {fast['folded']} BN, {fast['norms_left']} left, {fast['dtype']}"
-        note += (
-            f", inference form of {', '.join(fast['inference_forms'])}" if fast.get("inference_forms") else ""
-        )
-        note += f", compiled in {fast['compile_s']:.0f} s" if fast.get("compiled") else ""
-        note += "]"
-    if row.get("fast_form"):
-        note += f"  [{row['fast_form']}: {row['fast_form_why']}]"
-    if row.get("onnxruntime"):
-        note += f"  [ONNX Runtime {row['onnxruntime']}{', int8 QDQ' if row.get('int8') else ''}]"
-    return (
-        f"  {row['model']} {row['precision']}: median {row['median_ms']:.1f} ms, p90 {row['p90_ms']:.1f} ms, "
-        f"{row['throughput_img_s']:.2f} img/s, peak {row['peak_mem_mb']:.0f} MB{note}"
-    )
+Measured = tuple[str, list[float], PeakMemory, dict[str, Any], list[float]]
+Prepare = Callable[[str, nn.Module], contextlib.AbstractContextManager]
+
+
+def _prepared(
+    precision: str,
+    model: nn.Module,
+    *,
+    batch: dict[str, Any],
+    device: torch.device,
+    opts: BenchOptions,
+    progress: Callable[[str], None],
+    model_id: str,
+) -> contextlib.AbstractContextManager:
+    """`prepared` for one row; `model_id` keys the measured choice of `fast` (`luseg.inference.choice`)."""
+    return prepared(
+        PRECISIONS[precision], model, batch, device, int8_fp32=opts.int8_fp32, model_id=model_id,
+        fast_form=opts.fast_form, progress=progress,
+    )  # fmt: skip
+
+
+def _in_blocks(
+    model: nn.Module, prepare: Prepare, opts: BenchOptions, device: torch.device
+) -> Iterator[Measured]:
+    """(precision, times, peak memory, facts, load average) of each precision, prepared and timed in turn."""
+    for precision in opts.precisions:
+        load_before = os.getloadavg()[0]
+        with prepare(precision, model) as (fn, inputs, extra):
+            with PeakMemory(device) as mem:
+                times = time_forward(fn, inputs, opts.runs, opts.warmup, device)
+        yield precision, times, mem, extra, [load_before, os.getloadavg()[0]]
+
+
+def _interleaved(
+    model: nn.Module, prepare: Prepare, opts: BenchOptions, device: torch.device
+) -> Iterator[Measured]:
+    """The same, every precision prepared at once and timed round-robin (`time_round_robin`)."""
+    load_before = os.getloadavg()[0]
+    with contextlib.ExitStack() as stack:
+        opened = {}
+        for precision in opts.precisions:
+            # an eager channels_last form converts its model in place: it gets its own copy here
+            own = copy.deepcopy(model) if PRECISIONS[precision].channels_last else model
+            opened[precision] = stack.enter_context(prepare(precision, own))
+        calls = {p: (fn, inputs) for p, (fn, inputs, _) in opened.items()}
+        times, memory = time_round_robin(calls, opts.runs, opts.warmup, device)
+    load = [load_before, os.getloadavg()[0]]
+    for precision, (_, _, extra) in opened.items():
+        yield precision, times[precision], memory[precision], extra, load
 
 
 # --- all models -------------------------------------------------------------------------------------------
-
-
-def add_speedups(rows: list[dict[str, Any]]) -> None:
-    """`speedup_vs_fp32` = fp32 median / this median, against the fp32 row of the same model and shape."""
-    base = {
-        (r["model"], tuple(r["size"]), r["batch"]): r["median_ms"] for r in rows if r["precision"] == "fp32"
-    }
-    for r in rows:
-        ref = base.get((r["model"], tuple(r["size"]), r["batch"]))
-        r["speedup_vs_fp32"] = ref / r["median_ms"] if ref else None
-
-
-def format_table(rows: Sequence[Mapping[str, Any]]) -> str:
-    head = (
-        "model",
-        "precision",
-        "size",
-        "batch",
-        "median ms",
-        "p90 ms",
-        "img/s",
-        "speed-up",
-        "params",
-        "GMACs",
-        "peak MB",
-    )
-    lines = [head]
-    for r in rows:
-        speed = r.get("speedup_vs_fp32")
-        lines.append(
-            (
-                r["model"], r["precision"], f"{r['size'][0]}x{r['size'][1]}", str(r["batch"]),
-                f"{r['median_ms']:.1f}", f"{r['p90_ms']:.1f}", f"{r['throughput_img_s']:.2f}",
-                f"{speed:.2f}x" if speed else "-", f"{r['params']:,}", f"{r['gmacs']:.1f}", f"{r['peak_mem_mb']:.0f}",
-            )
-        )  # fmt: skip
-    widths = [max(len(line[i]) for line in lines) for i in range(len(head))]
-    out = [
-        "  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(line, widths)))
-        for line in lines
-    ]
-    out.insert(1, "  ".join("-" * w for w in widths))
-    return "\n".join(out)
 
 
 def run_bench(
@@ -335,6 +341,7 @@ def _cmd(args: argparse.Namespace) -> int:
             result = run_parity(
                 args.parity, args.split, args.checkpoint, args.device, args.batch, args.limit, args.data_root,
                 precision=(forms or ["fast"])[-1].strip(), int8_fp32=parse_fp32_parts(args.int8_fp32),
+                fast_form=args.fast_form,
             )  # fmt: skip
         print(format_parity(result))
         if args.json:
@@ -356,6 +363,8 @@ def _cmd(args: argparse.Namespace) -> int:
         note=args.note,
         threads=args.threads,
         int8_fp32=parse_fp32_parts(args.int8_fp32),
+        fast_form=args.fast_form,
+        interleave=args.interleave,
     )
 
     def progress(text: str) -> None:
@@ -400,6 +409,18 @@ def register(commands: Any) -> None:
         "--set", action="append", metavar="KEY=VALUE", help="config override for every model (repeatable)"
     )
     add_int8_fp32_flag(p)
+    p.add_argument(
+        "--fast-form",
+        choices=(*MODES, *FORMS),
+        default=None,
+        help="fast on a CPU: auto (the cached choice, else measure the candidates), measure (again), or a "
+        "form to use without measuring (default: $LUSEG_FAST_FORM, else auto)",
+    )
+    p.add_argument(
+        "--interleave",
+        action="store_true",
+        help="prepare every precision at once and time them round-robin (side by side on a busy machine)",
+    )
     p.add_argument("--parity", metavar="RUN", help="instead: compare fp32 eager and fast on RUN's --split")
     p.add_argument("--split", default="test", help="--parity: the split (default test)")
     p.add_argument("--checkpoint", default="best", help="--parity: best or last (default best)")

@@ -2,7 +2,8 @@
 
 Timing: `--warmup` untimed forwards, then `--runs` forwards timed one
 by one — CUDA: synchronize, event, forward, event, synchronize; CPU: `time.perf_counter` around the
-forward. `latency_stats` gives the median (= p50) and p90 (linear interpolation), mean, std, every run,
+forward. `time_round_robin` (`luseg bench --interleave`) does the same for several forms at once, one
+forward of each per round, so that the load of a busy machine falls on all of them alike. `latency_stats` gives the median (= p50) and p90 (linear interpolation), mean, std, every run,
 and throughput = batch / median.
 
 GMACs: `torch.utils.flop_counter.FlopCounterMode` FLOPs / 2 for one forward, counted on the meta device
@@ -51,6 +52,21 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
+def _timed(fn: Callable[[Mapping[str, Any]], Any], batch: Mapping[str, Any], device: torch.device) -> float:
+    """Milliseconds of one forward (module doc)."""
+    if device.type == "cuda":
+        start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
+        torch.cuda.synchronize(device)
+        start.record()
+        fn(batch)
+        end.record()
+        torch.cuda.synchronize(device)
+        return start.elapsed_time(end)
+    t0 = time.perf_counter()
+    fn(batch)
+    return (time.perf_counter() - t0) * 1e3
+
+
 def time_forward(
     fn: Callable[[Mapping[str, Any]], Any],
     batch: Mapping[str, Any],
@@ -59,25 +75,41 @@ def time_forward(
     device: torch.device,
 ) -> list[float]:
     """Milliseconds of each of `runs` timed forwards after `warmup` untimed ones (module doc)."""
-    times = []
     with torch.inference_mode():
         for _ in range(warmup):
             fn(batch)
         _sync(device)
-        for _ in range(runs):
-            if device.type == "cuda":
-                start, end = torch.cuda.Event(enable_timing=True), torch.cuda.Event(enable_timing=True)
-                torch.cuda.synchronize(device)
-                start.record()
+        return [_timed(fn, batch, device) for _ in range(runs)]
+
+
+Call = tuple[Callable[[Mapping[str, Any]], Any], Mapping[str, Any]]
+
+
+def time_round_robin(
+    calls: Mapping[str, Call], runs: int, warmup: int, device: torch.device
+) -> tuple[dict[str, list[float]], dict[str, PeakMemory]]:
+    """(milliseconds per call per round, peak memory of each call's first timed forward), interleaved.
+
+    `warmup` untimed rounds, then `runs` rounds that time every (function, batch) of `calls` once, the
+    order rotated by one each round: on a busy machine the load falls on all calls alike, which forms
+    timed one block after another do not get."""
+    names = list(calls)
+    times: dict[str, list[float]] = {n: [] for n in names}
+    memory: dict[str, PeakMemory] = {}
+    with torch.inference_mode():
+        for _ in range(warmup):
+            for fn, batch in calls.values():
                 fn(batch)
-                end.record()
-                torch.cuda.synchronize(device)
-                times.append(start.elapsed_time(end))
-            else:
-                t0 = time.perf_counter()
-                fn(batch)
-                times.append((time.perf_counter() - t0) * 1e3)
-    return times
+        _sync(device)
+        for r in range(runs):
+            for name in names[r % len(names) :] + names[: r % len(names)]:
+                fn, batch = calls[name]
+                if name in memory:
+                    times[name].append(_timed(fn, batch, device))
+                    continue
+                with PeakMemory(device, interleaved=True) as memory[name]:
+                    times[name].append(_timed(fn, batch, device))
+    return times, memory
 
 
 def latency_stats(times: list[float], batch: int) -> dict[str, Any]:
@@ -109,8 +141,9 @@ def _vm_hwm_mb() -> float | None:
 class PeakMemory:
     """Peak memory of the enclosed code in MB: CUDA allocator peak, or the process' peak RSS on CPU."""
 
-    def __init__(self, device: torch.device) -> None:
+    def __init__(self, device: torch.device, interleaved: bool = False) -> None:
         self.device, self.peak_mb, self.kind = device, float("nan"), ""
+        self.interleaved = interleaved  # then measured over one forward, every interleaved form loaded
 
     def __enter__(self) -> PeakMemory:
         if self.device.type == "cuda":
@@ -132,6 +165,8 @@ class PeakMemory:
             self.peak_mb = _vm_hwm_mb() or float("nan")
         else:
             self.peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        if self.interleaved:
+            self.kind += ", over its first timed forward with every interleaved form loaded"
 
 
 def count_gmacs(model_cfg: Mapping[str, Any], batch: Mapping[str, Any]) -> float:

@@ -2,7 +2,9 @@
 
 `parity(reference, fast, batches)` measures what the parity targets need: the fraction of pixels
 with the same argmax class and the mIoU of each against the labels (luseg.metrics). `run_parity`
-applies it to fp32 eager and `make_fast` on every image of a run's split and checks `PARITY_TARGETS`.
+applies it to fp32 eager and a form as `luseg bench` builds it on every image of a run's split, and
+checks the targets of `luseg.inference.agreement` (the int8 ones where the form is int8). `fast` on a
+CPU takes its measured form there too, chosen at the split's input size and batch.
 """
 
 from __future__ import annotations
@@ -21,13 +23,12 @@ from luseg.data.loader import evenly_spaced_batches
 from luseg.distributed import pick_device
 from luseg.errors import LusegError
 from luseg.evaluation.evaluate import load_run_model
+from luseg.inference.agreement import targets_for
+from luseg.inference.cpu_forms import is_int8
 from luseg.inference.onnx_int8 import DEFAULT_FP32
-from luseg.inference.precision import lookup, prepared, runs_int8
+from luseg.inference.precision import lookup, may_run_int8, prepared
 from luseg.metrics import ConfusionMatrix
 from luseg.runs import Run
-
-PARITY_TARGETS = {"same_class": 0.995, "miou_delta_points": 0.2}  # the fast path vs fp32 eager
-INT8_PARITY_TARGETS = {"same_class": 0.99, "miou_delta_points": 0.5}  # int8 forms: looser
 
 
 def parity(
@@ -98,6 +99,7 @@ def run_parity(
     precision: str = "fast",
     calibration_frames: int = 16,
     int8_fp32: Sequence[str] = DEFAULT_FP32,
+    fast_form: str | None = None,
 ) -> dict[str, Any]:
     """fp32 eager vs `precision` (as `luseg bench` builds it) on every image of a trained run's `split`."""
     dev = pick_device(device)
@@ -110,15 +112,17 @@ def run_parity(
     bs = batch_size or int((cfg.get("eval") or {}).get("batch_size") or 1)
     loader = make_loader(dataset, bs, train=False, seed=0)
     form = lookup(precision, "bench", device=dev)
-    int8 = runs_int8(form, dev)
-    calibration = _calibration_frames({**data_cfg, "limit": None}, calibration_frames) if int8 else ()
+    may_int8 = may_run_int8(form, dev, fast_form)
+    calibration = _calibration_frames({**data_cfg, "limit": None}, calibration_frames) if may_int8 else ()
 
     def reference(batch: Mapping[str, Any]) -> Mapping[str, Tensor]:
         return model({k: v.to(dev) for k, v in batch.items() if isinstance(v, Tensor)})
 
-    with prepared(form, model, next(iter(loader)), dev, calibration, int8_fp32) as (fast, _, facts):
+    example = next(iter(loader))
+    with prepared(form, model, example, dev, calibration, int8_fp32, fast_form=fast_form) as (fast, _, facts):
         result = parity(reference, fast, loader)
-    targets = INT8_PARITY_TARGETS if int8 else PARITY_TARGETS
+    int8 = form.int8 or is_int8(facts.get("fast_form", ""))
+    targets = targets_for(int8)
     same_ok = result["same_class"] >= targets["same_class"]
     miou_ok = abs(result.get("miou_delta", float("nan"))) <= targets["miou_delta_points"]
     return {

@@ -5,11 +5,9 @@
 ranges from `calibration`, which should be training frames), opens it in ONNX Runtime's CPU provider and
 yields an `OrtModel`. The files live in a temporary folder for the block's duration.
 
-`best_cpu_form()` is the fast path's choice of arithmetic on a CPU, measured, never assumed:
-  bf16  where bf16 matrix work is native (AMX-bf16 / AVX512-bf16): the torch fast path in bf16;
-  int8  where the CPU has VNNI (avx512_vnni / avx_vnni) but no native bf16, and onnxruntime is installed:
-        ONNX Runtime static int8 (u8 activations x s8 weights is what VNNI multiplies natively);
-  fp32  elsewhere: the torch fast path in fp32 (BatchNorm folded, faster memory format).
+`fast` on a CPU measures this form against the others (`luseg.inference.choice`); int8 is a candidate
+there only where the CPU has VNNI (avx512_vnni / avx_vnni): u8 activations x s8 weights is what VNNI
+multiplies natively.
 
 The int8 form's answers can be checked on any CPU: `ort_form(..., int8=True, reference=True)` builds
 the model a VNNI CPU runs (8-bit weights) and has ONNX Runtime execute it without fusing the QDQ nodes
@@ -21,7 +19,6 @@ timed form uses 7 bits there (`luseg.inference.onnx_int8`).
 
 from __future__ import annotations
 
-import importlib.util
 import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -31,23 +28,10 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from luseg.hardware import cpu_features, native_bf16
 from luseg.inference.onnx import OPSET, export_onnx, require, run_logits, session
-from luseg.inference.onnx_int8 import DEFAULT_FP32, VNNI_FLAGS, quantize_int8
+from luseg.inference.onnx_int8 import DEFAULT_FP32, quantize_int8
 
 REFERENCE_ARITHMETIC = "reference: QDQ graph unfused, fp32 products of the quantized values (no speed)"
-
-
-def best_cpu_form() -> tuple[str, str]:
-    """("bf16" | "int8" | "fp32", why) for this CPU (module docstring)."""
-    if native_bf16("cpu"):
-        return "bf16", "native bf16 on this CPU"
-    vnni = [f for f in cpu_features() if f in VNNI_FLAGS]
-    if vnni and importlib.util.find_spec("onnxruntime") is not None:
-        return "int8", f"{vnni[0]} without native bf16: ONNX Runtime int8"
-    if vnni:
-        return "fp32", f"{vnni[0]} but onnxruntime is not installed (the `onnx` extra)"
-    return "fp32", "no native bf16 and no VNNI on this CPU"
 
 
 class OrtModel:

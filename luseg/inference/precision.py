@@ -6,12 +6,14 @@ folded, bf16 weights where native, optionally compiled or replayed as a CUDA gra
 for each name which devices run it and where it is offered: `luseg bench` (all forms), `luseg evaluate`
 / `predict`, and training (`train.precision`; `amp` is fp16 autocast with a gradient scaler).
 
-On a CPU, `luseg bench`'s `fast` (and `--parity`) take the arithmetic `ort_form.best_cpu_form()` picks
-for the machine: bf16 where native, ONNX Runtime int8 where there is VNNI but no native bf16, else fp32.
-`luseg evaluate --precision fast` stays on the torch fast path (bf16 where native, else fp32): an int8
-evaluation needs calibration frames, which `luseg export --precision int8` and `--parity` take from the
-training split. `int8_reference` is the int8 model a VNNI CPU runs, computed in reference arithmetic
-(`ort_form`): its answers on any CPU, for `--parity` only, never timed.
+On a CPU, `luseg bench`'s `fast` (and `--parity`) take the form `luseg.inference.choice` measured for
+this machine, model and input size: the fastest of eager fp32, the folded torch path (NCHW or
+channels_last), ONNX Runtime fp32, ONNX Runtime int8 (VNNI only) and bf16 (native only) that meets the
+parity targets, so it is never slower than eager; the choice is cached. `luseg evaluate --precision fast`
+stays on the torch fast path (`fast_inference`: folded, bf16 where native, else fp32, the faster memory
+format): the same arithmetic as `fast_fp32`/bf16, no timing of other forms during an evaluation and no
+int8 calibration frames. `int8_reference` is the int8 model a VNNI CPU runs, computed in reference
+arithmetic (`ort_form`): its answers on any CPU, for `--parity` only, never timed.
 
 `lookup` turns a name into its record with a one-line error listing the valid names; `autocast` gives
 the autocast context of an eager form; `prepared` turns a model and a batch into the forward function of
@@ -29,6 +31,7 @@ import torch
 from torch import Tensor, nn
 
 from luseg.errors import LusegError
+from luseg.inference import choice
 from luseg.inference import ort_form as ort
 from luseg.inference.fast import CudaGraphModel, make_fast
 
@@ -69,9 +72,11 @@ _TABLE = (
     Precision("amp", "fp16 autocast with a gradient scaler (the training name of fp16)", devices=CUDA,
               bench=False, train=True, autocast=torch.float16, grad_scaler=True),
     Precision("fast_fp32", "fast path in fp32 (BatchNorm folded, faster memory format)", fast="fp32"),
-    Precision("fast", "fast path: BatchNorm folded, faster memory format, bf16 where native",
+    Precision("fast", "CPU: the fastest form that keeps parity, measured once per machine, model and size, "
+              "cached (evaluate: the torch fast path); CUDA: fast path, bf16 where native",
               evaluate=True, fast="auto"),
-    Precision("fast_compile", "fast + torch.compile (inductor)", evaluate=True, fast="auto", compile=True),
+    Precision("fast_compile", "torch fast path (bf16 where native) + torch.compile (inductor)", evaluate=True,
+              fast="auto", compile=True),
     Precision("cuda_graphs", "fast replayed as one CUDA graph", devices=CUDA, fast="auto", cuda_graph=True),
     Precision("onnxruntime", "exported to ONNX (luseg export), run by ONNX Runtime's CPU provider, fp32",
               devices=("cpu",), onnx=True),
@@ -156,16 +161,14 @@ def channels_last_batch(batch: Mapping[str, Tensor]) -> dict[str, Tensor]:
 Forward = Callable[[Mapping[str, Any]], Any]
 
 
-def cpu_form(p: Precision, device: torch.device) -> tuple[str | None, str | None]:
-    """(form, why) that `fast` takes on a CPU (`ort_form.best_cpu_form`); (None, None) for every other case."""
-    if p.fast == "auto" and not p.compile and device.type == "cpu":
-        return ort.best_cpu_form()
-    return None, None
+def chooses_cpu_form(p: Precision, device: torch.device) -> bool:
+    """Whether `p` on `device` takes the measured choice of `luseg.inference.choice` (`fast` on a CPU)."""
+    return p.fast == "auto" and not p.compile and device.type == "cpu"
 
 
-def runs_int8(p: Precision, device: torch.device) -> bool:
-    """Whether `p` on `device` is an ONNX Runtime int8 form (it then needs calibration frames)."""
-    return p.int8 or cpu_form(p, device)[0] == "int8"
+def may_run_int8(p: Precision, device: torch.device, fast_form: str | None = None) -> bool:
+    """Whether `p` on `device` may run an ONNX Runtime int8 form (its caller then gives calibration frames)."""
+    return p.int8 or (chooses_cpu_form(p, device) and choice.may_take_int8(fast_form))
 
 
 @contextlib.contextmanager
@@ -176,37 +179,41 @@ def prepared(
     device: torch.device,
     calibration: Sequence[Mapping[str, Any]] = (),
     int8_fp32: Sequence[str] = ort.DEFAULT_FP32,
+    model_id: str | None = None,
+    fast_form: str | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> Iterator[tuple[Forward, dict[str, Tensor], dict[str, Any]]]:
     """(forward function, `batch` prepared for it, facts for a bench row) of `model` in `precision`.
 
     Eager forms run `model` itself (moved to channels_last for the block where the form says so); an
     inference form builds the fast path on `batch` and reports what it did (`fast`, `channels_last`).
-    `fast` on a CPU takes the form `ort_form.best_cpu_form()` picks (bf16 / int8 / fp32) and says which
-    (`fast_form`, `fast_form_why`); the ONNX Runtime forms calibrate int8 on `calibration` (training
-    frames), or on `batch` itself when none are given (enough for timing, not for parity), with the
-    parts named by `int8_fp32` left in fp32 (`luseg.inference.onnx_int8.FP32_PARTS`).
+    `fast` on a CPU takes the form `luseg.inference.choice.fast_on_cpu` measured or cached for `model_id`
+    (the cache key's model; default its parameter shapes) at `batch`'s shapes, and says which
+    (`fast_form`, `fast_form_why`, `fast_choice`); `fast_form` is auto, measure or a form name (default:
+    LUSEG_FAST_FORM, else auto); `progress` hears a line before it measures. The ONNX Runtime forms
+    calibrate int8 on `calibration` (training frames), or on `batch` itself when none are given (enough
+    for timing, not for parity), with the parts named by `int8_fp32` left in fp32
+    (`luseg.inference.onnx_int8.FP32_PARTS`).
     Everything done to `model` and to the CUDA flags is undone on exit."""
     p = precision if isinstance(precision, Precision) else lookup(precision, device=device)
-    form, why = cpu_form(p, device)
-    if p.onnx or form == "int8":  # ONNX Runtime; int8 calibrated on `calibration`, else `batch` (timing only)
-        int8 = runs_int8(p, device)
+    if chooses_cpu_form(p, device):
+        with choice.fast_on_cpu(
+            model, batch, calibration=calibration, int8_fp32=int8_fp32, model_id=model_id, mode=fast_form,
+            progress=progress,
+        ) as prepared_form:  # fmt: skip
+            yield prepared_form
+        return
+    if p.onnx:  # ONNX Runtime; int8 calibrated on `calibration`, else `batch` (timing only)
         with ort.ort_form(
-            model, batch, int8=int8, calibration=calibration, reference=p.reference, keep_fp32=int8_fp32
+            model, batch, int8=p.int8, calibration=calibration, reference=p.reference, keep_fp32=int8_fp32
         ) as session:
-            yield (
-                session,
-                batch,
-                {**session.facts, **({"fast_form": form, "fast_form_why": why} if form else {})},
-            )
+            yield session, batch, dict(session.facts)
         return
     with cuda_flags(p, device):
         if p.fast is not None:
             fast = make_fast(model, batch, dtype=p.fast, compile=p.compile)
             fn = CudaGraphModel(fast, fast.inputs(batch)) if p.cuda_graph else fast
-            facts = {"fast": asdict(fast.report), "channels_last": fast.channels_last}
-            if form is not None:
-                facts.update(fast_form=form, fast_form_why=why)
-            yield fn, fast.inputs(batch), facts
+            yield fn, fast.inputs(batch), {"fast": asdict(fast.report), "channels_last": fast.channels_last}
             return
         if p.autocast is None:
             fn = model
