@@ -159,6 +159,10 @@ RULES: dict[str, Rule] = {
     "train.deterministic": BOOL,
     "train.channels_last": BOOL,
     "train.ddp_find_unused": BOOL,
+    # live logging (luseg.track.live): where to, never what is trained (runs.NON_SEMANTIC)
+    "train.track": Rule("mapping", null=True),
+    "train.track.mlflow": Rule("str", null=True),  # an MLflow tracking URI
+    "train.track.tensorboard": Rule("str", null=True),  # a TensorBoard log folder
     "train.optimizer.name": Rule("str", choices=("sgd", "adamw", "adam")),
     "train.optimizer.lr": POSITIVE,
     "train.optimizer.momentum": FRACTION,

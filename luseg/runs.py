@@ -60,6 +60,7 @@ NON_SEMANTIC = (
     "eval.test_after_train",
     "threads",
     "viz",
+    "train.track",
 )
 """Config keys that decide where and how fast a run is computed, not what it computes.
 

@@ -50,6 +50,7 @@ from luseg.evaluation.evaluate import count_split, to_device, write_eval
 from luseg.inference.precision import autocast, lookup
 from luseg.models.registry import build_model
 from luseg.runs import Run, load_checkpoint, model_label, run_id
+from luseg.track.live import LiveTracking
 from luseg.training.checkpoint import Stateful, TrainState, load_last, save_best, save_last
 from luseg.training.interrupts import TrainingInterrupted, deferred_interrupts, sigterm_as_interrupt
 from luseg.training.optim import build_optimizer, build_scheduler
@@ -194,6 +195,7 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
             print(f"resuming {run.path} after epoch {state.epoch}/{epochs}", file=sys.stderr)
     history = _kept_history(run, d, state.epoch)
     rule = PlateauRule.from_config(tcfg)
+    live = LiveTracking.start(cfg, run, enabled=d.main)  # MLflow / TensorBoard, when asked for
     if d.world > 1:
         s.net = torch.nn.parallel.DistributedDataParallel(
             s.model,
@@ -212,6 +214,7 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
                 bar.close()
                 if d.main:
                     print(f"stopped after epoch {state.epoch} (train.stop_after_epochs); rerun to continue")
+                live.update("KILLED")
                 return run.path
             set_epoch(s.loader, state.epoch)
             result = train_epoch(s, state, bar, callback)
@@ -227,12 +230,15 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
             history.append(float(record["val"]["mIoU"]))
             if d.main:
                 bar.write(_epoch_line(record, epochs), file=sys.stderr)
+                live.update()
         bar.close()
         if d.main and rule and state.epoch < epochs:
             print(_plateau_line(rule, history), file=sys.stderr)
         _finish(cfg, run, s)
+        live.update()
     except KeyboardInterrupt:
         bar.close()
+        live.update("KILLED")
         if not run.last.is_file():  # a first attempt stopped in epoch 1 keeps nothing (_train)
             raise TrainingInterrupted(
                 f"interrupted: in epoch 1/{epochs}, before the first checkpoint; "
@@ -244,6 +250,7 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
         ) from None
     except BaseException:
         bar.close()  # so the error line that follows stands on its own line
+        live.update("FAILED")
         raise
     return run.path
 
