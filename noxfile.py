@@ -2,7 +2,8 @@
 
 Every install passes the one constraints file (`-c constraints.txt`), and torch is installed in the
 same pip call as the project, so a transitive dependency can never pick a different torch build
-(tooling spec §2.3, trap 1). Set LUSEG_TORCH_SPEC (e.g. "torch==2.15.0") to test another torch.
+(a package that needs torch, installed before torch is pinned, would pull the newest torch the index
+allows). Set LUSEG_TORCH_SPEC (e.g. "torch==2.15.0") to test another torch.
 """
 
 from __future__ import annotations
@@ -104,3 +105,36 @@ def tables(session: nox.Session) -> None:
     """Rebuild reports/ from the runs/ already there (no training)."""
     install(session)
     session.run("luseg", "report", "--runs", "runs", "--out", "reports", *session.posargs)
+
+
+SLURM_TOOLS = ("munged", "slurmctld", "slurmd", "sbatch", "scontrol", "squeue", "sinfo")
+
+
+@nox.session(default=False)
+def slurm_smoke(session: nox.Session) -> None:
+    """The smoke sweep through a real one-node Slurm on localhost (tools/slurm/smoke.py): requeue, resume,
+    tables byte-identical to the local launcher. As root it installs Debian's slurm-wlm and munge if missing."""
+    import shutil
+
+    missing = [tool for tool in SLURM_TOOLS if shutil.which(tool) is None]
+    if missing:
+        if os.geteuid() != 0 or shutil.which("apt-get") is None:
+            session.skip(
+                f"slurm_smoke: {', '.join(missing)} missing, and installing slurm-wlm needs root and apt-get"
+            )
+        apt = {"DEBIAN_FRONTEND": "noninteractive"}
+        session.run("apt-get", "update", "-qq", external=True, env=apt)
+        session.run("apt-get", "install", "-y", "-qq", "--no-install-recommends", "slurm-wlm", "munge",
+                    external=True, env=apt)  # fmt: skip
+    session.install("-c", constraints(), "torch", "-e", ".[cluster]")
+    session.env.update(PYTHONHASHSEED="0")
+    session.run("python", "tools/slurm/smoke.py", str(Path(session.create_tmp()) / "slurm-smoke"))
+
+
+@nox.session(default=False)
+def trackers(session: nox.Session) -> None:
+    """`luseg track` into MLflow and TensorBoard (fixture sweeps + two tiny live-logged trainings),
+    exported twice, then checked through `mlflow server` and `tensorboard` HTTP APIs (tools/track_check.py)."""
+    session.install("-c", constraints(), "torch", "-e", ".[track]")
+    session.env.update(PYTHONHASHSEED="0", OMP_NUM_THREADS="1")
+    session.run("python", "tools/track_check.py", str(Path(session.create_tmp()) / "track-check"))

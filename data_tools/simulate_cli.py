@@ -1,7 +1,7 @@
 """`luseg simulate`: the command around `data_tools.sim.simulate.simulate`, holding the dataset folder's lock.
 
-The lock lives in the experiment layer (`luseg.experiment.locks`), above the simulator, so the command passes
-it in; `luseg reproduce` does the same (`luseg.experiment.datasets.generate`).
+The lock lives in the experiment layer (`luseg.sweep.locks`), above the simulator, so the command passes
+it in; `luseg reproduce` does the same (`luseg.sweep.datasets.generate`).
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 
 from data_tools.sim.simulate import simulate
-from luseg.experiment.locks import dataset_lock
+from luseg.sweep.locks import dataset_lock
 
 
 def _handler(args: argparse.Namespace) -> int:

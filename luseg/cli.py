@@ -28,12 +28,13 @@ PROVIDERS = (
     "luseg.benchmark.params",
     "luseg.interop.import_weights",
     "luseg.interop.onnx_export",
-    "luseg.experiment.cli",
+    "luseg.sweep.cli",
     "luseg.report.cli",
     "luseg.benchmark.bench",
     "luseg.benchmark.bench_train",
     "luseg.viz.cli",
     "luseg.reproduce",
+    "luseg.track.cli",
 )
 
 Handler = Callable[[argparse.Namespace], int | None]

@@ -5,7 +5,7 @@
 
 The runs are fake but well formed: the confusion counts are drawn from a seeded generator (no training),
 and every file is written by the project's own writers (luseg.metrics.SplitCounts.save_npz,
-luseg.evaluation.evaluate.summarise, luseg.runs.write_json, sweep-manifest layout of luseg.experiment.sweep). Contents:
+luseg.evaluation.evaluate.summarise, luseg.runs.write_json, sweep-manifest layout of luseg.sweep.sweep). Contents:
 - main: the four methods x seeds 0 and 1, plus LuSeg's Stage I teachers (luseg_rgb); CLFT seed 1 is
   started but not finished (no DONE), so the tables must show one CLFT seed and name the missing run;
 - ablation: depth only, RGB only (= the teachers, listed by path under ablation/ but stored in main/,

@@ -27,15 +27,16 @@ LAYERS = (
     "baselines",                                              # registered networks beside models/ (a plug-in)
     "config_schema", "config",                                # experiment configs
     "runs",                                                   # the run folder
+    "track",                                                  # run folders -> MLflow / TensorBoard (live too)
     "distributed", "inference", "evaluation", "training",     # using a model
     "benchmark", "interop",                                   # measuring and moving models
-    "experiment",                                             # sweeps, and the dataset and bench locks
+    "sweep",                                                  # sweeps, and the dataset and bench locks
     "data_tools",                                             # `luseg simulate`, data stats / preview / NPO import
     "report", "viz", "reproduce",                             # many runs: tables, viewer, main job
     "cli",
 )  # fmt: skip
 # Scripts inside the simulator's folder that drive it the way the command does, so they sit with the tools:
-# bench_sim runs the simulator into a folder under the dataset lock of `luseg.experiment.locks`.
+# bench_sim runs the simulator into a folder under the dataset lock of `luseg.sweep.locks`.
 TOOLS_IN_SIM = {"data_tools.sim.bench_sim"}
 MAX_LINES = 450
 
@@ -139,12 +140,12 @@ def test_a_lazy_import_counts_and_a_type_only_one_does_not():
     [
         ("data_tools.sim.render", "luseg.config"),  # the simulator stays below the configs
         ("data_tools.sim.scenes", "luseg.nn.resnet"),  # ... and reads nothing of the networks
-        ("data_tools.sim.simulate", "luseg.experiment.locks"),  # its lock is passed in instead
+        ("data_tools.sim.simulate", "luseg.sweep.locks"),  # its lock is passed in instead
         ("data_tools.sim.writer", "data_tools.stats"),
         ("baselines.clft", "luseg.config_schema"),  # a network knows no config file
         ("baselines.inconseg", "luseg.training.trainer"),
         ("luseg.models.registry", "baselines.clft"),  # luseg reaches baselines by name only
-        ("luseg.experiment.datasets", "data_tools.sim.simulate"),  # ... and data_tools by name only
+        ("luseg.sweep.datasets", "data_tools.sim.simulate"),  # ... and data_tools by name only
         ("data_tools.preview", "luseg.report.table"),
         ("baselines.clft", "data_tools.sim.camera"),  # below baselines, yet no network's business
     ],
@@ -158,7 +159,7 @@ def test_upward_imports_are_caught(module, imported):
     [
         ("data_tools.sim.writer", "luseg.data.size"),
         ("data_tools.sim.pool", "luseg.errors"),
-        ("data_tools.sim.bench_sim", "luseg.experiment.locks"),  # a tool in the simulator's folder
+        ("data_tools.sim.bench_sim", "luseg.sweep.locks"),  # a tool in the simulator's folder
         ("data_tools.simulate_cli", "data_tools.sim.simulate"),
         ("baselines.potcrackseg", "luseg.nn.mit"),
         ("baselines.clft", "luseg.models.registry"),

@@ -25,10 +25,10 @@ from conftest import TINY_RECIPE, assert_refused
 from processes import assert_all_gone, descendants, gated_model_source, lock_pid, stop, wait_until
 
 from luseg.errors import LusegError
-from luseg.experiment.datasets import SIM_DONE, SIM_MANIFEST, dataset_state, ensure_dataset, load_dataset
-from luseg.experiment.parallel import Death
 from luseg.reproduce import lost_work
 from luseg.runs import run_threads, write_json
+from luseg.sweep.datasets import SIM_DONE, SIM_MANIFEST, dataset_state, ensure_dataset, load_dataset
+from luseg.sweep.parallel import Death
 
 DRIVER = (
     gated_model_source("orch_tiny")
@@ -48,7 +48,7 @@ def bench(job, path, **_):
 
 def patch():
     import data_tools.sim.pool as pool
-    import luseg.experiment.execute as execute
+    import luseg.sweep.execute as execute
     import luseg.reproduce as reproduce
 
     reproduce.write_report = lambda runs, reports, profile: []
@@ -195,7 +195,7 @@ def test_the_bench_waits_for_the_process_measuring_it(setup, tmp_path):
         out = io.StringIO()
         from argparse import Namespace
 
-        from luseg.experiment.cli import run_sweep
+        from luseg.sweep.cli import run_sweep
 
         args = Namespace(sweeps=[exp / "sweeps" / "runtime.yaml"], profile="tiny", shard=None, dry_run=False,
                          runs_root=runs, data=None, npo_root=None, dataset=None, overrides=[], device="cpu",

@@ -18,7 +18,7 @@ from processes import assert_all_gone, descendants, stop, wait_until
 from data_tools.sim import plan as planning
 from data_tools.sim.scenes import load_presets
 from luseg.cli import main
-from luseg.experiment.datasets import dataset_state
+from luseg.sweep.datasets import dataset_state
 
 # A small terrain and image keep every run to seconds; the rules exercised are those of the full size.
 TINY = """
@@ -289,6 +289,6 @@ def test_a_killed_pool_worker_fails_the_run_naming_its_terrain(tmp_path, tiny_co
 def test_the_dataset_markers_are_the_ones_luseg_reads():
     """luseg reaches the simulator only as a plug-in, so it names the manifest and the marker itself."""
     from data_tools.sim import writer
-    from luseg.experiment import datasets
+    from luseg.sweep import datasets
 
     assert (datasets.SIM_MANIFEST, datasets.SIM_DONE) == (writer.MANIFEST, writer.DONE_FILE)

@@ -1,4 +1,4 @@
-"""Sweeps (luseg.experiment: spec, plan, execute, cli).
+"""Sweeps (luseg.sweep: spec, plan, execute, cli).
 
 Plan tests expand the project's real sweep files (no training). Execution tests train tiny registered
 models for real on a toy LunarSeg-layout dataset in tmp_path: a plain model, a "student" that needs it
@@ -20,11 +20,11 @@ from conftest import TINY_RECIPE, TinyRGBD
 from luseg.config import EXPERIMENTS, resolve
 from luseg.data.toy import write_toy_dataset
 from luseg.errors import LusegError
-from luseg.experiment.cli import format_plan, run_sweep
-from luseg.experiment.datasets import generate, load_dataset, simulate_hint
-from luseg.experiment.plan import BenchJob, build_plan, parse_shard, select_shard
 from luseg.models.registry import register_model
 from luseg.runs import Run, run_id
+from luseg.sweep.cli import format_plan, run_sweep
+from luseg.sweep.datasets import generate, load_dataset, simulate_hint
+from luseg.sweep.plan import BenchJob, build_plan, parse_shard, select_shard
 
 SWEEPS = EXPERIMENTS / "sweeps"
 
@@ -139,15 +139,15 @@ def test_plan_expands_seeds_models_variants_and_orders_teachers_first():
     shared = [i for i in items if len(i.rows) == 2 and i.run_id.startswith("luseg-")]
     assert len(shared) == 3 and all(i.folder == "main" and i.links == ["ablation"] for i in shared)
     # Variants change the config and so the id; ids are stable and follow luseg.runs.run_id.
-    manifest = {r["label"]: r for r in plan.manifests["ablation"]["rows"] if r["seed"] == 0}
-    assert len({r["run_id"] for r in manifest.values()}) == 5
+    manifest = {r.label: r for r in plan.manifests["ablation"].entries if r.seed == 0}
+    assert len({r.run_id for r in manifest.values()}) == 5
     expected = run_id(resolve("luseg", "cpu", None, {"seed": 0, "model": {"contrastive_weight": 0.0},
                                                             "data": {"dataset": "lunarseg", "root": "elsewhere"}}))  # fmt: skip
-    assert manifest["RGB+depth, no CDFM (λ = 0)"]["run_id"] == expected  # data.root is not part of the id
+    assert manifest["RGB+depth, no CDFM (λ = 0)"].run_id == expected  # data.root is not part of the id
     again = build_plan([SWEEPS / "main.yaml", SWEEPS / "ablation.yaml"], "cpu")
     assert [i.run_id for i in again.items] == [i.run_id for i in items]
-    assert {r["seed"] for r in plan.manifests["main"]["rows"]} == {0, 1, 2}
-    assert {r["seed"] for r in build_plan([SWEEPS / "main.yaml"], "smoke").manifests["main"]["rows"]} == {0}
+    assert {r.seed for r in plan.manifests["main"].entries} == {0, 1, 2}
+    assert {r.seed for r in build_plan([SWEEPS / "main.yaml"], "smoke").manifests["main"].entries} == {0}
     changed = build_plan([SWEEPS / "main.yaml"], "cpu", overrides={"train": {"epochs": 1}})
     assert not {i.run_id for i in changed.items} & {i.run_id for i in items}
 
@@ -157,9 +157,9 @@ def test_every_project_sweep_file_expands(profile, tmp_path):
     files = [SWEEPS / f"{n}.yaml" for n in ("main", "per_scene", "ablation", "runtime", "npo")]
     plan = build_plan(files, profile)
     assert [n for n in plan.notes if n.startswith("npo: skipped")]  # no --npo-root
-    assert plan.manifests["per_scene"]["runs_from"] == "main"
-    assert [r["run_id"] for r in plan.manifests["per_scene"]["rows"]] == [
-        r["run_id"] for r in plan.manifests["main"]["rows"]
+    assert plan.manifests["per_scene"].runs_from == "main"
+    assert [r.run_id for r in plan.manifests["per_scene"].entries] == [
+        r.run_id for r in plan.manifests["main"].entries
     ]
     job = plan.item(f"bench-{profile}.json").bench
     assert job.models == ("potcrackseg", "clft", "inconseg", "luseg", "luseg_rgb", "luseg_depth")
@@ -383,3 +383,17 @@ def test_a_shipped_sweep_is_found_by_name_from_any_folder(tmp_path, monkeypatch,
     assert main(["sweep", "main", "per_scene", "--profile", "smoke", "--dry-run"]) == 0
     out = capsys.readouterr().out
     assert "main: LuSeg" in out and "per_scene: reuses" in out
+
+
+def test_manifest_reader_and_writer_keep_the_bytes(tmp_path):
+    """`luseg.sweep.manifest` owns the schema: reading a manifest and writing it back gives the same file."""
+    from luseg.sweep.manifest import Manifest
+
+    fixtures = sorted((Path(__file__).parent / "fixtures" / "runs").glob("*/sweep-*.json"))
+    assert fixtures
+    for path in fixtures:
+        manifest = Manifest.read(path)
+        manifest.write(tmp_path / "again.json")
+        assert (tmp_path / "again.json").read_bytes() == path.read_bytes(), path
+    with pytest.raises(LusegError, match="schema"):
+        Manifest.from_json({"schema": "luseg.sweep/9", "sweep": "x"}, "x.json")

@@ -33,7 +33,7 @@ import psutil
 
 from data_tools.sim.simulate import simulate
 
-# luseg.data.size, luseg.experiment.locks and luseg.hardware load torch: imported where they are used, because
+# luseg.data.size, luseg.sweep.locks and luseg.hardware load torch: imported where they are used, because
 # every spawned pool worker re-imports this module when it is the main one, and would carry torch (seconds,
 # ~0.25 GB) for nothing.
 SETUP = "terrain"  # the pipeline's per-terrain set-up stage; every other stage is per frame
@@ -78,8 +78,8 @@ def _cpu_seconds(before: tuple) -> float:
 def bench(frames: int, workers: int, size: tuple[int, int] | None, out: Path | None, seed: int = 0) -> dict:
     """Simulate `frames` frames of (height, width) `size` with `workers` processes and measure (module doc)."""
     from luseg.data.size import size_text
-    from luseg.experiment.locks import dataset_lock
     from luseg.hardware import machine
+    from luseg.sweep.locks import dataset_lock
 
     tmp = None
     if out is None:

@@ -7,7 +7,7 @@ whatever `--workers` is. Frames are written atomically as they come; split files
 `scenes.csv` follow, and `simulate.json` comes last: a folder without it is a run still going or one cut short
 (no sweep trains on it), and the same command resumes it, keeping the terrains whose frames are all written
 (data_tools.sim.writer). While it writes, the run holds the dataset folder's lock that its caller passes in
-(`lock`: the command and `luseg reproduce` pass `luseg.experiment.locks.dataset_lock`, which this layer may
+(`lock`: the command and `luseg reproduce` pass `luseg.sweep.locks.dataset_lock`, which this layer may
 not import): a second `luseg simulate` into the same folder is refused in one line naming the PID, and
 `luseg reproduce` waits for it. Ctrl-C and SIGTERM stop the workers and say so in one line (exit 130).
 """

@@ -196,7 +196,7 @@ def export_run(
     from luseg.evaluation.evaluate import load_run_model
 
     _check_choices(fmt, precision)
-    ort, onnx = require("onnxruntime"), require("onnx")
+    require("onnxruntime"), require("onnx")  # before any work: a missing extra is one line
     out = Path(out)
     for path in (out, sidecar(out)):  # a folder or read-only target is refused before the export's work
         check_writable(path)
@@ -207,7 +207,34 @@ def export_run(
     calib = load_frames(cfg, "train", calib_frames, data_root, 1) if precision == "int8" else []
     reference = eager_logits(model, test)
 
-    with temporary_paths(out, 2) as (fp32_path, int8_path), torch_threads(threads):
+    with torch_threads(threads):
+        files = _export_checked(model, size, out, test, reference, precision, calib, runs, int8_fp32)
+    checked_on = {
+        "split": split,
+        "frames": sum(len(b["rgb"]) for b in test),
+        "data_root": str(data_root or cfg["data"].get("root")),
+    }
+    record = _record(
+        files, checked_on, run_dir, cfg, ckpt, out, fmt=fmt, precision=precision, checkpoint=checkpoint
+    )
+    write_json(sidecar(out), record)
+    return record
+
+
+def _export_checked(
+    model: nn.Module,
+    size: tuple[int, int],
+    out: Path,
+    test: Sequence[Mapping[str, Tensor]],
+    reference: Sequence[Tensor],
+    precision: str,
+    calib: Sequence[Mapping[str, Tensor]],
+    runs: int,
+    int8_fp32: Sequence[str],
+) -> dict[str, Any]:
+    """Export to temporary files, check them against eager, time them, then move the chosen one to `out`.
+    Nothing reaches `out` unless ONNX Runtime fp32 agrees with PyTorch."""
+    with temporary_paths(out, 2) as (fp32_path, int8_path):
         n = torch.get_num_threads()
         inputs = export_onnx(model, size, fp32_path)
         checks = {"fp32": compare(session(fp32_path, n), test, reference)}
@@ -229,19 +256,44 @@ def export_run(
         size_bytes = {name: p.stat().st_size for name, p in (("fp32", fp32_path), ("int8", int8_path))}
         with open(final, "rb") as src:  # fsynced, umask permissions, renamed over `out` (luseg.atomic)
             write_with(out, lambda f: shutil.copyfileobj(src, f, 1 << 20))
+    return {
+        "inputs": inputs,
+        "checks": checks,
+        "quant": quant,
+        "latency": latency,
+        "bytes": size_bytes,
+        "size": size,
+        "classes": int(reference[0].shape[1]),
+        "threads": n,
+    }
 
-    h, w = size
-    record = {
+
+def _record(
+    files: Mapping[str, Any],
+    checked_on: Mapping[str, Any],
+    run_dir: str | Path,
+    cfg: Mapping[str, Any],
+    ckpt: Mapping[str, Any],
+    out: Path,
+    *,
+    fmt: str,
+    precision: str,
+    checkpoint: str,
+) -> dict[str, Any]:
+    """The sidecar JSON: what was exported, from which run, how it was checked and timed, on what."""
+    ort, onnx = require("onnxruntime"), require("onnx")
+    h, w = files["size"]
+    return {
         "schema": SCHEMA,
         "file": out.name,
-        "bytes": size_bytes[precision],
-        "bytes_fp32": size_bytes["fp32"],
+        "bytes": files["bytes"][precision],
+        "bytes_fp32": files["bytes"]["fp32"],
         "format": fmt,
         "precision": precision,
         "opset": OPSET,
         "exporter": f"torch.onnx.export (TorchScript tracer, dynamo=False), torch {torch.__version__}",
-        "inputs": {name: ["batch", 3 if name == "rgb" else 1, h, w] for name in inputs},
-        "outputs": {"logits": ["batch", int(reference[0].shape[1]), h, w]},
+        "inputs": {name: ["batch", 3 if name == "rgb" else 1, h, w] for name in files["inputs"]},
+        "outputs": {"logits": ["batch", files["classes"], h, w]},
         "size": [h, w],
         "run": str(Path(run_dir).resolve()),
         "run_id": run_id(cfg),
@@ -253,26 +305,22 @@ def export_run(
         "validation": {
             "reference": "PyTorch eager fp32",
             "runtime": "ONNX Runtime, CPUExecutionProvider",
-            "split": split,
-            "frames": sum(len(b["rgb"]) for b in test),
-            "data_root": str(data_root or cfg["data"].get("root")),
+            **checked_on,
             "fp32_min_agreement": FP32_MIN_AGREEMENT,
             "int8_goal": INT8_GOAL,
-            **checks,
+            **files["checks"],
         },
-        "quantization": quant,
-        "latency": latency,
+        "quantization": files["quant"],
+        "latency": files["latency"],
         "versions": {
             "torch": torch.__version__,
             "onnx": onnx.__version__,
             "onnxruntime": ort.__version__,
             "python": platform.python_version(),
         },
-        "hardware": {**machine("cpu"), "vnni": has_vnni(), "threads": n},
+        "hardware": {**machine("cpu"), "vnni": has_vnni(), "threads": files["threads"]},
         "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
-    write_json(sidecar(out), record)
-    return record
 
 
 def _pct(x: float | None) -> str:

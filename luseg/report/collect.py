@@ -1,7 +1,7 @@
 """Finding the finished runs of a runs folder and grouping them into table rows.
 
-Rows and labels come from the sweep manifests `<runs>/<sweep>/sweep-<profile>.json`
-(luseg.experiment.sweep); without a manifest, every finished run of the folder named like the table is
+Rows and labels come from the sweep manifests `<runs>/<sweep>/sweep-<profile>.json` (their schema:
+`luseg.sweep.manifest`, read with its `Manifest.read`); without a manifest, every finished run of the folder named like the table is
 used, grouped by config (seed aside) and labelled by model. A run a manifest names but that is not at
 its path is looked up as a finished copy anywhere in the folder (`luseg.runs.finished_copy`: merged
 shards, unlinked aliases). Metrics, overall and per scene, are recomputed from each run's confusion
@@ -21,6 +21,7 @@ from luseg.errors import LusegError
 from luseg.metrics import SplitCounts, compute_metrics
 from luseg.models.registry import display_label, display_rank, options_of
 from luseg.runs import Run, finished_copy, imported_label, read_json, semantic_config
+from luseg.sweep.manifest import Manifest
 
 
 @dataclass
@@ -105,10 +106,10 @@ class Collection:
         self._cache: dict[Path, RunInfo | None] = {}
         self.problems: dict[Path, str] = {}  # run folder -> why its files could not be read
         self.profile = profile or self._only_profile()
-        self.manifests: dict[str, dict[str, Any]] = {}
+        self.manifests: dict[str, Manifest] = {}
         for path in sorted(self.root.glob(f"*/sweep-{self.profile}.json")):
-            manifest = read_json(path)
-            self.manifests.setdefault(manifest.get("table", path.parent.name), manifest)
+            manifest = Manifest.read(path)
+            self.manifests.setdefault(manifest.table or path.parent.name, manifest)
 
     def _profiles(self) -> set[str]:
         found = {p.name[len("sweep-") : -len(".json")] for p in self.root.glob("*/sweep-*.json")}
@@ -149,30 +150,29 @@ class Collection:
         return found
 
     def rows(self, table: str) -> tuple[list[Row], dict[str, Any] | None]:
-        """The rows of a table (manifest order), and its manifest (None: folder fallback)."""
+        """The rows of a table (manifest order), and its manifest as the file's JSON object (None:
+        folder fallback)."""
         manifest = self.manifests.get(table)
         if table == "per_scene" and manifest is None:
             manifest = self.manifests.get("main")
         folder = "main" if table == "per_scene" else table
         if manifest is not None:  # imported checkpoints in the folder join the sweep's rows
             imported = [r for r in self._folder_rows(self.root / folder) if imported_label(r.config or {})]
-            return self._manifest_rows(manifest) + imported, manifest
+            return self._manifest_rows(manifest) + imported, manifest.to_json()
         return self._folder_rows(self.root / folder), None
 
-    def _manifest_rows(self, manifest: Mapping[str, Any]) -> list[Row]:
+    def _manifest_rows(self, manifest: Manifest) -> list[Row]:
         rows: dict[str, Row] = {}
-        for entry in manifest.get("rows", []):
-            row = rows.setdefault(entry["label"], Row(entry["label"], [], 0, entry.get("model")))
+        for entry in manifest.entries:
+            row = rows.setdefault(entry.label, Row(entry.label, [], 0, entry.model))
             row.planned += 1
-            run = self.find(entry["path"], entry["run_id"])
-            if run is None and (why := self.problem(self.root / entry["path"])):
-                row.unusable.append(f"{entry['path']} ({why})")
+            run = self.find(entry.path, entry.run_id)
+            if run is None and (why := self.problem(self.root / entry.path)):
+                row.unusable.append(f"{entry.path} ({why})")
             elif run is None:
-                row.missing.append(entry["path"])
+                row.missing.append(entry.path)
             elif run.config.get("profile") != self.profile:
-                row.unusable.append(
-                    f"{entry['path']} (profile {run.config.get('profile')}, not {self.profile})"
-                )
+                row.unusable.append(f"{entry.path} (profile {run.config.get('profile')}, not {self.profile})")
             else:
                 row.runs.append(run)
                 row.config = row.config or run.config

@@ -185,7 +185,7 @@ def dataset_line(manifest: Mapping[str, Any] | None, runs: Sequence[RunInfo]) ->
 
 def _meta_at(root: str) -> tuple[dict[str, Any] | None, str | None]:
     # Imported here: the sweep module is the orchestration layer's, needed only without a manifest.
-    from luseg.experiment.datasets import dataset_meta
+    from luseg.sweep.datasets import dataset_meta
 
     return dataset_meta(root) if Path(root).is_dir() else (None, None)
 

@@ -2,10 +2,12 @@
 
 `luseg sweep SWEEP.yaml [SWEEP.yaml …] [--profile P] [--shard k/n] [--dry-run] [--runs-root runs]
 [--data ROOT] [--npo-root ROOT] [--dataset NAME] [--set KEY=VALUE …] [--device D] [--data-commands]
-[--no-bench]`
+[--no-bench] [--status] [--launcher local|slurm [--partition P] [--time T] [--cpus-per-job N]
+[--gpus-per-job N] [--mem M] [--max-parallel N] [--slurm-set KEY=VALUE …] [--wait]]`
 
-The sweep file's schema is `luseg.experiment.spec`, the plan (run ids, Stage I teachers, shards,
-manifests) `luseg.experiment.plan`, running it (skip, resume, run locks, bench) `luseg.experiment.execute`.
+The sweep file's schema is `luseg.sweep.spec`, the plan (run ids, Stage I teachers, shards,
+manifests) `luseg.sweep.plan`, running it (skip, resume, run locks, bench) `luseg.sweep.execute`,
+or on a Slurm cluster `luseg.sweep.slurm` (`--status` lists where each item stands there).
 This module is the command: its options, the dry-run listing and the `--data-commands` lines (the
 `luseg simulate` command of each missing simulated dataset, one per line; the sweep never generates data).
 """
@@ -18,9 +20,11 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from luseg.config import EXPERIMENTS, parse_overrides
-from luseg.experiment.datasets import simulate_hint
-from luseg.experiment.execute import BenchRunner, run_plan, status
-from luseg.experiment.plan import Plan, build_plan, parse_shard, select_shard
+from luseg.errors import LusegError
+from luseg.sweep import slurm
+from luseg.sweep.datasets import simulate_hint
+from luseg.sweep.execute import BenchRunner, run_plan, status
+from luseg.sweep.plan import Plan, build_plan, parse_shard, select_shard
 
 
 def format_plan(plan: Plan, runs_root: Path, shard: tuple[int, int] = (0, 1)) -> str:
@@ -51,10 +55,10 @@ def format_plan(plan: Plan, runs_root: Path, shard: tuple[int, int] = (0, 1)) ->
             f"{'  ' + seed if seed else ''}{'  (' + '; '.join(notes) + ')' if notes else ''}"
         )
     for folder, manifest in plan.manifests.items():
-        if manifest.get("runs_from"):
-            done = sum(1 for r in manifest["rows"] if (runs_root / r["path"] / "DONE").is_file())
+        if manifest.runs_from:
+            done = sum(1 for r in manifest.entries if (runs_root / r.path / "DONE").is_file())
             lines.append(
-                f"  {folder}: reuses {len(manifest['rows'])} runs of {manifest['runs_from']} ({done} done)"
+                f"  {folder}: reuses {len(manifest.entries)} runs of {manifest.runs_from} ({done} done)"
             )
     lines += [f"  {note}" for note in plan.notes]
     return "\n".join(lines)
@@ -97,6 +101,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--experiments", type=Path, default=EXPERIMENTS, help="config folder (default: experiments/)"
     )
     p.add_argument("--no-bench", action="store_true", help="train only: leave the benchmark items for later")
+    p.add_argument(
+        "--status", action="store_true",
+        help="list every item: done / running (job id, node) / queued / failed (the last line of its log)",
+    )  # fmt: skip
+    slurm.add_arguments(p)
 
 
 def sweep_file(given: Path, experiments: Path) -> Path:
@@ -120,6 +129,16 @@ def run_sweep(args: argparse.Namespace, out: TextIO | None = None, bench: BenchR
     if args.dry_run:
         print(format_plan(plan, args.runs_root, shard), file=out)
         return 0
+    if getattr(args, "status", False):
+        return slurm.show_status(plan, args.runs_root, out)
+    if getattr(args, "launcher", "local") == "slurm":
+        if args.shard is not None:
+            raise LusegError("--shard: not with --launcher slurm (every item is its own job there)")
+        status = f"luseg sweep {' '.join(map(str, args.sweeps))} --profile {args.profile} --runs-root {args.runs_root} --status"
+        return slurm.launch(
+            plan, args.runs_root, slurm.options_from(args), out=out, status=status, device=args.device,
+            experiments=args.experiments, skip_bench=getattr(args, "no_bench", False),
+        )  # fmt: skip
     return run_plan(
         plan, runs_root=args.runs_root, shard=shard, device=args.device, experiments=args.experiments,
         skip_bench=getattr(args, "no_bench", False), bench=bench, out=out,

@@ -2,8 +2,12 @@
 
 `spec` (the sweep file schema), `locks` (the flocks on a dataset being simulated and on a bench file),
 `datasets` (dataset descriptions; whether a dataset folder is complete; making a missing simulated one),
+`manifest` (the sweep manifest `sweep-<profile>.json`: its schema, reader and writer),
 `plan` (items: model × recipe × seed, run ids, Stage I teachers, shards, manifests), `schedule` (the order a sweep
 tries its items, coming back to held ones; its progress lines and ETA), `execute` (running items: train,
 bench; skip finished, resume, run locks), `parallel` (N one-thread workers over one plan),
-`cli` (`luseg sweep`). `luseg reproduce` (data, sweeps, tables) sits above this layer and the report, in `luseg/reproduce.py`.
+`slurm_jobs` (a plan's Slurm job arrays and what each waits for), `slurm_status` (the records a Slurm job leaves,
+the queue, `--status`), `slurm_task` (what runs inside a Slurm job: its log, signals and requeue, DDP ranks),
+`slurm` (`--launcher slurm`: submitting through submitit), `cli` (`luseg sweep`). `luseg reproduce` (data, sweeps,
+tables) sits above this layer and the report, in `luseg/reproduce.py`.
 """

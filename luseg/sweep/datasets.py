@@ -12,7 +12,7 @@ A simulated dataset is complete or it is not there: the simulator lists its file
 before the first frame and writes simulate.json after the last one (`dataset_state`). A folder with the
 manifest and no simulate.json is being written or was cut short: no sweep trains on it, and
 `ensure_dataset` (what `luseg reproduce` calls) makes it again, under the folder's lock
-(`luseg.experiment.locks.dataset_lock`), so a second caller waits and then finds it ready.
+(`luseg.sweep.locks.dataset_lock`), so a second caller waits and then finds it ready.
 
 Run ids hash the config, not the data, so a sweep manifest records the dataset (`dataset_record`) with
 the description the generator left in its folder (`dataset_meta`).
@@ -29,10 +29,10 @@ from typing import Any
 from luseg.config import EXPERIMENTS, load_yaml
 from luseg.data.files import SIM_DONE, SIM_MANIFEST, simulation_incomplete  # noqa: F401 (re-exported)
 from luseg.errors import LusegError
-from luseg.experiment.locks import dataset_lock, lock_or_wait
-from luseg.experiment.spec import check_keys, fail
 from luseg.plugins import import_optional
 from luseg.runs import read_json
+from luseg.sweep.locks import dataset_lock, lock_or_wait
+from luseg.sweep.spec import check_keys, fail
 
 DATASET_KEYS = {"name", "release", "layout", "description", "scenes", "profiles"}
 # Files in a dataset root that may hold the generator's dataset-level description (first found wins).

@@ -12,9 +12,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
-from luseg.experiment.locks import wait_for
-from luseg.experiment.plan import Item
 from luseg.runs import RunBusy
+from luseg.sweep.locks import wait_for
+from luseg.sweep.plan import Item
 
 
 def duration(seconds: float) -> str:

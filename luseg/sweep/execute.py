@@ -6,12 +6,12 @@
   checkpoints/last.pt); a failing run is reported and the sweep goes on; runs whose teacher failed are
   skipped; all failures are listed at the end and the exit code is 1.
 - **One process per run.** Before it says it trains an item, the sweep takes the item's locks (its run
-  folder and its unfinished teacher's: `luseg.runs.run_lock`; a bench file's: `luseg.experiment.locks`).
+  folder and its unfinished teacher's: `luseg.runs.run_lock`; a bench file's: `luseg.sweep.locks`).
   An item another process holds (another shard, or the same sweep launched twice) is put off with one
   line naming that PID; the sweep comes back to it at the end, waits until it is free, then finds it
   DONE or resumes it. So two launches of the same sweep do every item once, and N launches leapfrog
   through the plan (`luseg reproduce --jobs`).
-- **Manifests.** Each sweep folder gets `sweep-<profile>.json` (`luseg.experiment.plan`). Run ids hash
+- **Manifests.** Each sweep folder gets `sweep-<profile>.json` (`luseg.sweep.manifest`). Run ids hash
   the config, not the data, so a runs folder holds one dataset: a manifest naming another dataset
   (name, layout, generator meta or folder) is refused.
 - **Data.** A missing or incomplete dataset folder (a simulation still writing it, or cut short) that a
@@ -26,7 +26,7 @@ import os
 import sys
 import time
 import traceback
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
@@ -34,11 +34,12 @@ from typing import Any, TextIO
 
 from luseg.config import EXPERIMENTS
 from luseg.errors import LusegError
-from luseg.experiment.datasets import missing_hint
-from luseg.experiment.locks import claim, dataset_lock, holder
-from luseg.experiment.plan import BenchJob, Item, Plan, select_shard
-from luseg.experiment.schedule import Entry, Progress, Queue, duration
-from luseg.runs import Run, RunBusy, finished_copy, read_json, write_json
+from luseg.runs import Run, RunBusy, finished_copy
+from luseg.sweep.datasets import missing_hint
+from luseg.sweep.locks import claim, dataset_lock, holder
+from luseg.sweep.manifest import Manifest, manifest_path
+from luseg.sweep.plan import BenchJob, Item, Plan, select_shard
+from luseg.sweep.schedule import Entry, Progress, Queue, duration
 
 # Measures one bench job and writes its rows (a JSON list) to the given file; raises on failure.
 BenchRunner = Callable[[BenchJob, Path], None]
@@ -118,10 +119,10 @@ def check_data(plan: Plan, todo: Sequence[Item]) -> None:
 def write_manifests(plan: Plan, runs_root: Path) -> None:
     """Write `<runs-root>/<sweep>/sweep-<profile>.json`; refuse to mix two datasets in one folder."""
     for folder, manifest in plan.manifests.items():
-        path = runs_root / folder / f"sweep-{plan.profile}.json"
-        if path.is_file() and "dataset" in manifest:
-            old = read_json(path).get("dataset") or {}
-            new = manifest["dataset"]
+        path = manifest_path(runs_root, folder, plan.profile)
+        if path.is_file() and manifest.dataset is not None:
+            old = Manifest.read(path).dataset or {}
+            new = manifest.dataset
             if new.get("meta") is None and old.get("root") == new.get("root"):
                 new.update(meta=old.get("meta"), meta_file=old.get("meta_file"))  # data folder gone since
             # The generator's meta identifies a simulated dataset wherever it lies; else its folder does.
@@ -132,7 +133,7 @@ def write_manifests(plan: Plan, runs_root: Path) -> None:
                     f"now {new.get('name')} ({new.get('root')}, meta {new.get('meta')}). Run ids do not hash the "
                     "data, so use another --runs-root for another dataset"
                 )
-        write_json(path, manifest)
+        manifest.write(path)
 
 
 # --- bench items -------------------------------------------------------------------------------------
@@ -321,13 +322,17 @@ def execute(
     out: TextIO | None = None,
     skip_bench: bool = False,
     on_item: Callable[[Path | None], None] | None = None,
+    only: Collection[str] | None = None,
 ) -> Outcome:
     """Run the shard's items in plan order (module docstring). Returns what happened to each.
-    `on_item(folder)` is called when work on an item starts, `on_item(None)` when it ends."""
+    `on_item(folder)` is called when work on an item starts, `on_item(None)` when it ends. `only`: just
+    the items with these run ids, without their teachers (a Slurm job: the scheduler ran those first)."""
     out = out or sys.stdout
     runs_root = Path(runs_root)
     bench = bench or partial(run_bench_job, experiments=experiments, out=out)
     selection = [(i, o) for i, o in select_shard(plan, *shard) if not (skip_bench and i.kind == "bench")]
+    if only is not None:
+        selection = [(i, True) for i in plan.items if i.run_id in only]
     todo = [item for item, _ in selection if status(item, runs_root) != "done"]
     check_data(plan, todo)
     write_manifests(plan, runs_root)

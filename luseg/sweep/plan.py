@@ -18,8 +18,9 @@ given files:
 - `runs_from:` files train nothing: their manifest names another sweep's runs. `bench:` files are one
   bench item per profile, written to `<runs-root>/<sweep>/bench-<profile>.json`.
 
-Each sweep folder gets a manifest (rows, labels, seeds, run ids, the dataset): the report reads it to
-label rows. It holds no timestamps or host names, so every shard writes the same bytes.
+Each sweep folder gets a manifest (`luseg.sweep.manifest`: rows, labels, seeds, run ids, the
+dataset): the report reads it to label rows. It holds no timestamps or host names, so every shard writes
+the same bytes.
 """
 
 from __future__ import annotations
@@ -33,18 +34,18 @@ from typing import Any
 from luseg.config import EXPERIMENTS, merge, resolve
 from luseg.config_schema import check_config
 from luseg.errors import LusegError
-from luseg.experiment.datasets import (
+from luseg.runs import run_id
+from luseg.sweep.datasets import (
     dataset_profile,
     dataset_record,
     dataset_state,
     load_dataset,
     simulate_args,
 )
-from luseg.experiment.spec import SweepSpec, check_keys, fail, load_sweep, mapping
-from luseg.runs import run_id
+from luseg.sweep.manifest import Manifest, ManifestRow
+from luseg.sweep.spec import SweepSpec, check_keys, fail, load_sweep, mapping
 from luseg.training.teacher import needs_teacher, stage1_config
 
-SCHEMA = "luseg.sweep/1"  # the manifest format (named when sweep.py held it; unchanged since)
 BENCH_KEYS = {"size", "batch", "runs", "warmup", "precision", "device", "threads", "seed", "recipe", "note"}
 
 
@@ -98,7 +99,7 @@ class Item:
 class Plan:
     profile: str
     items: list[Item]
-    manifests: dict[str, dict[str, Any]]  # sweep folder -> manifest
+    manifests: dict[str, Manifest]  # sweep folder -> manifest
     roots: dict[str, dict[str, Any]]  # sweep folder -> {"root", "dataset"} (for the missing-data check)
     notes: list[str]
 
@@ -162,7 +163,7 @@ class _Planner:
             item.links.append(folder)
         return item
 
-    def manifest(self, spec: SweepSpec) -> dict[str, Any] | None:
+    def manifest(self, spec: SweepSpec) -> Manifest | None:
         """Plan `spec`'s items; returns its manifest (None: skipped, with a note)."""
         if spec.bench:
             return self.bench(spec)
@@ -225,7 +226,7 @@ class _Planner:
                     )
         return out, dataset, root
 
-    def train(self, spec: SweepSpec) -> dict[str, Any] | None:
+    def train(self, spec: SweepSpec) -> Manifest | None:
         entries, ds, root = self.entries(spec)
         if root is None:
             hint = "--npo-root ROOT" if ds["layout"] == "npo" else "--data ROOT"
@@ -250,14 +251,14 @@ class _Planner:
             item = self.add("train", rid, spec.name, seed=entry["seed"], config=cfg, deps=deps,
                             teacher_overrides=teacher_overrides if deps else None)  # fmt: skip
             item.rows.append(f"{spec.name}: {entry['label']}")
-            rows.append({**entry, "run_id": rid, "path": f"{spec.name}/{rid}"})
+            rows.append(ManifestRow(**entry, run_id=rid, path=f"{spec.name}/{rid}"))
         self.roots[spec.name] = {"root": root, "dataset": ds}
-        return {
-            **_head(spec, self.src.profile), "dataset": dataset_record(ds, self.src.profile, root),
-            "seeds": spec.seeds_for(self.src.profile), "rows": rows,
-        }  # fmt: skip
+        return Manifest(
+            **_head(spec, self.src.profile), dataset=dataset_record(ds, self.src.profile, root),
+            seeds=spec.seeds_for(self.src.profile), rows=rows,
+        )  # fmt: skip
 
-    def reuse(self, spec: SweepSpec) -> dict[str, Any]:
+    def reuse(self, spec: SweepSpec) -> Manifest:
         """A `runs_from:` sweep: the other sweep's rows, by path, plus this file's table settings."""
         source = Path(spec.runs_from)
         if not source.suffix:
@@ -269,14 +270,14 @@ class _Planner:
         rows = []
         for entry in entries:
             rid = run_id(entry.pop("config"))
-            rows.append({**entry, "run_id": rid, "path": f"{other.name}/{rid}"})
-        return {
-            **_head(spec, self.src.profile), "runs_from": other.name,
-            "dataset": dataset_record(ds, self.src.profile, root), "seeds": other.seeds_for(self.src.profile),
-            "scenes": spec.scenes or list(ds.get("scenes") or []), "rows": rows,
-        }  # fmt: skip
+            rows.append(ManifestRow(**entry, run_id=rid, path=f"{other.name}/{rid}"))
+        return Manifest(
+            **_head(spec, self.src.profile), runs_from=other.name,
+            dataset=dataset_record(ds, self.src.profile, root), seeds=other.seeds_for(self.src.profile),
+            scenes=spec.scenes or list(ds.get("scenes") or []), rows=rows,
+        )  # fmt: skip
 
-    def bench(self, spec: SweepSpec) -> dict[str, Any]:
+    def bench(self, spec: SweepSpec) -> Manifest:
         profile = self.src.profile
         settings = spec.bench.get(profile)
         if settings is None:
@@ -285,9 +286,9 @@ class _Planner:
             raise fail(spec.path, "models: missing (the models to benchmark)")
         out = f"bench-{profile}.json"
         self.add("bench", out, spec.name, bench=bench_job(spec, profile, settings))
-        return {
-            **_head(spec, profile), "models": spec.models, "bench": dict(settings), "bench_file": out,
-        }  # fmt: skip
+        return Manifest(
+            **_head(spec, profile), models=list(spec.models), bench=dict(settings), bench_file=out,
+        )  # fmt: skip
 
 
 def bench_job(spec: SweepSpec, profile: str, settings: Any) -> BenchJob:
@@ -311,14 +312,8 @@ def bench_job(spec: SweepSpec, profile: str, settings: Any) -> BenchJob:
 
 
 def _head(spec: SweepSpec, profile: str) -> dict[str, Any]:
-    """The manifest entries every sweep has."""
-    return {
-        "schema": SCHEMA,
-        "sweep": spec.name,
-        "table": spec.table,
-        "profile": profile,
-        "file": _display_path(spec.path),
-    }
+    """The manifest entries every sweep has (the schema is the manifest's own)."""
+    return {"sweep": spec.name, "table": spec.table, "profile": profile, "file": _display_path(spec.path)}
 
 
 def _display_path(path: Path) -> str:
@@ -341,7 +336,7 @@ def build_plan(
 ) -> Plan:
     """Expand sweep files into one ordered, de-duplicated plan (module docstring)."""
     planner = _Planner(_Sources(profile, experiments, data, npo_root, dataset, overrides or {}))
-    manifests: dict[str, dict[str, Any]] = {}
+    manifests: dict[str, Manifest] = {}
     for path in paths:
         spec = load_sweep(path)
         if spec.name in manifests:

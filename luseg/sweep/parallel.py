@@ -2,7 +2,7 @@
 
 On a small CPU, two one-thread processes do ~1.5x the work of one two-thread process, and they do not
 slow each other down the way spin-waiting OpenMP threads do when anything else runs. Every worker walks
-the whole plan (`luseg.experiment.execute.run_plan`); a run another worker holds (its run-folder lock,
+the whole plan (`luseg.sweep.execute.run_plan`); a run another worker holds (its run-folder lock,
 `luseg.runs.run_lock`) is put off and taken up again at the end, so the workers leapfrog through the
 plan and share it out as they go, however long each run takes, and a Stage II run waits until its
 teacher is finished. Bench items are left to the caller, to run alone on a quiet machine.
@@ -38,8 +38,8 @@ from typing import TextIO
 
 from luseg.config import EXPERIMENTS
 from luseg.errors import LusegError
-from luseg.experiment.execute import run_plan
-from luseg.experiment.plan import Plan
+from luseg.sweep.execute import run_plan
+from luseg.sweep.plan import Plan
 from luseg.training.interrupts import sigterm_as_interrupt
 
 # torch sizes its OpenMP pool from these when it is imported, so a worker must have them from the start.
