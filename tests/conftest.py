@@ -24,6 +24,18 @@ import torch.nn.functional as F
 from torch import nn
 
 
+def reference_fixture(name: str) -> Path:
+    """A folder of the reference fixtures (published sample frames, reference state_dict keys).
+
+    They are not part of the repository: a `shared/` folder next to the checkout, or inside it, holds
+    them. Returns the path under the first `shared/` that has `fixtures/<name>`, else under the checkout's
+    own `shared/` (which then does not exist, and the tests that need it skip or fail on that path)."""
+    repo = Path(__file__).resolve().parents[1]
+    roots = (repo.parent / "shared", repo / "shared")
+    root = next((r for r in roots if (r / "fixtures" / name).is_dir()), repo / "shared")
+    return root / "fixtures" / name
+
+
 @pytest.fixture(autouse=True)
 def one_thread():
     """One intra-op thread for every test: the networks here are tiny, and on a 2-core machine (CI, or

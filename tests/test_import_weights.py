@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from conftest import reference_fixture
 
 from luseg.cli import main
 from luseg.config import merge, resolve
@@ -28,11 +29,7 @@ from luseg.models.registry import build_model
 from luseg.nn.weights import load_state
 from luseg.runs import Run, read_json
 
-_REPO = Path(__file__).resolve().parents[1]
-KEYS = next(
-    (p for p in (_REPO.parent / "shared", _REPO / "shared") if (p / "fixtures" / "reference_keys").is_dir()),
-    _REPO / "shared",
-) / "fixtures" / "reference_keys"  # fmt: skip
+KEYS = reference_fixture("reference_keys")
 needs_keys = pytest.mark.skipif(not KEYS.is_dir(), reason="shared/fixtures/reference_keys not present")
 REPORT_RUNS = Path(__file__).parent / "fixtures" / "runs"
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import reference_fixture
 
 import luseg.cli as cli
 from data_tools.npo_import import (
@@ -22,16 +23,7 @@ from data_tools.npo_import import (
 from luseg.data import NPO, check_dataset
 from luseg.errors import DatasetError, LusegError
 
-_REPO = Path(__file__).resolve().parents[1]
-# The shared reference folder sits beside the repository (../shared) or inside a checkout (shared/).
-FIXTURE = (
-    next(
-        (p for p in (_REPO.parent / "shared", _REPO / "shared") if (p / "fixtures" / "npo_samples").is_dir()),
-        _REPO / "shared",
-    )
-    / "fixtures"
-    / "npo_samples"
-)
+FIXTURE = reference_fixture("npo_samples")
 # README table: background / negative / positive pixels of 147,456.
 COUNTS = {
     "000164": (146211, 1245, 0),
