@@ -309,6 +309,23 @@ def test_runtime_rows_of_int8_forms_say_what_stayed_in_fp32():
     assert "4.00×" in text  # the int8 rows still compare with their setting's fp32 row
 
 
+def test_runtime_fast_rows_name_the_form_that_ran():
+    from luseg.report.bench_rows import BenchRow
+    from luseg.report.runtime import runtime_table
+
+    base = {"model": "luseg", "size": [96, 128], "batch": 1, "device": "cpu"}
+    measured = {"fast_form": "torch_fp32_cl", "fast_form_why": "measured"}
+    rows = [
+        BenchRow("a.json", {**base, "precision": "fp32", "median_ms": 30.0}),
+        BenchRow("a.json", {**base, "precision": "fast", "median_ms": 20.0, **measured}),
+        BenchRow("a.json", {**base, "precision": "fast", "median_ms": 25.0}),  # a row from before forms
+    ]
+    table = runtime_table("cpu", rows, [("a.json", Path("a.json"))], "2026-12-22")
+    text = table.markdown()
+    assert "fast (torch_fp32_cl, measured)" in text and "1.50×" in text
+    assert "| fast " in text  # the old row keeps its plain precision
+
+
 def test_runtime_rows_timed_on_a_busy_machine_are_named_in_the_header():
     from luseg.report.bench_rows import BenchRow
     from luseg.report.runtime import runtime_table

@@ -53,7 +53,10 @@ def _setting(b: BenchRow) -> tuple:
 
 
 def _precision(row: dict) -> str | None:
-    """The row's precision; an int8 row also says what it kept in fp32 (`luseg bench --int8-fp32`)."""
+    """The row's precision; a `fast` row also names the form it ran (`luseg.inference.choice`: measured,
+    cached or forced), an int8 row what it kept in fp32 (`luseg bench --int8-fp32`)."""
+    if row.get("fast_form"):
+        return f"{row.get('precision')} ({row['fast_form']}, {row.get('fast_form_why') or 'n/a'})"
     int8 = row.get("int8")
     if not isinstance(int8, dict):
         return row.get("precision")
