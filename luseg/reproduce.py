@@ -41,7 +41,7 @@ from luseg.config import EXPERIMENTS
 from luseg.errors import LusegError
 from luseg.report.cli import write_report
 from luseg.runs import Run, check_name
-from luseg.sweep import slurm
+from luseg.sweep import slurm, wall_clock
 from luseg.sweep.datasets import ensure_dataset
 from luseg.sweep.execute import run_plan
 from luseg.sweep.parallel import Death, run_workers
@@ -77,6 +77,7 @@ def reproduce(
     """Run the whole pipeline for `profile`; returns the exit code (non-zero if any run failed).
     `cluster`: submit the runs, the bench and the report to Slurm with these settings instead."""
     start = time.perf_counter()
+    clock = (time.time(), wall_clock.finished_runs(runs_root))  # for <runs-root>/reproduce-<profile>.jsonl
     reports = reports or default_reports(check_name(profile, "--profile"))
     sweeps = sweep_files(npo_root, experiments)
     plan = build_plan(sweeps, profile, npo_root=npo_root, experiments=experiments)
@@ -93,12 +94,23 @@ def reproduce(
         )
     jobs = default_jobs(device) if jobs is None else jobs
     code, dead = 0, []
-    if jobs > 1:
-        say(f"luseg sweep ({profile}) into {runs_root}: {jobs} shards in parallel")
-        code, dead = run_workers(plan, jobs, runs_root=runs_root, device=device, experiments=experiments)
-    say(f"luseg sweep ({profile}) into {runs_root}")
-    code = run_plan(plan, runs_root=runs_root, device=device, experiments=experiments) or code
-    code = max(code, lost_work(dead))
+    try:
+        if jobs > 1:
+            say(f"luseg sweep ({profile}) into {runs_root}: {jobs} shards in parallel")
+            code, dead = run_workers(plan, jobs, runs_root=runs_root, device=device, experiments=experiments)
+        say(f"luseg sweep ({profile}) into {runs_root}")
+        code = run_plan(plan, runs_root=runs_root, device=device, experiments=experiments) or code
+        code = max(code, lost_work(dead))
+    except KeyboardInterrupt:
+        code = 130
+        raise
+    except BaseException:
+        code = 1
+        raise
+    finally:  # a stopped invocation is timed too, so the total over resumes stays whole
+        wall_clock.record(
+            runs_root, profile, started=clock[0], exit_code=code, jobs=jobs, finished_at_start=clock[1]
+        )
     say(f"luseg report --runs {runs_root} --out {reports} --profile {profile}")
     for path in write_report(runs_root, reports, profile):
         print(f"wrote {path}")

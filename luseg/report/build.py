@@ -18,6 +18,7 @@ from luseg.report.per_scene import per_scene_table
 from luseg.report.published import published_block
 from luseg.report.runtime import runtime_table
 from luseg.report.table import Table
+from luseg.sweep.wall_clock import wall_time_line
 
 
 def build_tables(
@@ -40,6 +41,9 @@ def build_tables(
         or _no_runs("ablation", collection.profile),
         "runtime": runtime_table(collection.profile, bench_rows, files, timestamp),
     }
+    wall_time = wall_time_line(runs, collection.profile)
+    if wall_time is not None and tables["main"].header:  # the job's cost, once, beside Table I's hardware
+        tables["main"].header.insert(len(tables["main"].header) - 1, wall_time)
     if "variants" in collection.manifests:
         tables["variants"] = ablation_table(collection, bench_rows, timestamp, "variants") or _no_runs(
             "variants", collection.profile
