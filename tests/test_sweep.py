@@ -397,3 +397,17 @@ def test_manifest_reader_and_writer_keep_the_bytes(tmp_path):
         assert (tmp_path / "again.json").read_bytes() == path.read_bytes(), path
     with pytest.raises(LusegError, match="schema"):
         Manifest.from_json({"schema": "luseg.sweep/9", "sweep": "x"}, "x.json")
+
+
+def test_eta_counts_what_no_worker_has_finished_over_the_workers():
+    from luseg.sweep.plan import Item
+    from luseg.sweep.schedule import Progress
+
+    lines: list[str] = []
+    item = Item(index=0, kind="train", run_id="a", folder="main", seed=0)
+    alone = Progress(lines.append, 9, {"a", "b", "c", "d"}, spent=[60.0, 60.0])
+    alone.starting(item, "[3/9] main/a", "training")
+    shared = Progress(lines.append, 9, {"a", "b", "c", "d"}, spent=[60.0], workers=2, unfinished=lambda: 2)
+    shared.starting(item, "[3/9] main/a", "training")  # two of the four were finished by the other worker
+    assert lines[0].endswith("ETA 4m00s)") and lines[1].endswith("ETA 1m00s)")
+    assert shared.left == {"b", "c", "d"}

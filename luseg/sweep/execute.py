@@ -323,10 +323,12 @@ def execute(
     skip_bench: bool = False,
     on_item: Callable[[Path | None], None] | None = None,
     only: Collection[str] | None = None,
+    workers: int = 1,
 ) -> Outcome:
     """Run the shard's items in plan order (module docstring). Returns what happened to each.
     `on_item(folder)` is called when work on an item starts, `on_item(None)` when it ends. `only`: just
-    the items with these run ids, without their teachers (a Slurm job: the scheduler ran those first)."""
+    the items with these run ids, without their teachers (a Slurm job: the scheduler ran those first).
+    `workers`: processes sharing the plan (`luseg.sweep.parallel`), for the ETA."""
     out = out or sys.stdout
     runs_root = Path(runs_root)
     bench = bench or partial(run_bench_job, experiments=experiments, out=out)
@@ -338,7 +340,10 @@ def execute(
     write_manifests(plan, runs_root)
     run = partial(_run_item, plan, runs_root, bench=bench, device=device, experiments=experiments)
     say = partial(print, file=out, flush=True)
-    progress = Progress(say, len(selection), {item.run_id for item in todo})
+    progress = Progress(
+        say, len(selection), {item.run_id for item in todo}, workers=workers,
+        unfinished=lambda: sum(status(item, runs_root) != "done" for item in todo),
+    )  # fmt: skip
     loop = _Loop(plan, runs_root, run, progress, on_item)
     _drain(loop, Queue([Entry(k, item, owned) for k, (item, owned) in enumerate(selection, 1)]))
     return loop.result
@@ -380,7 +385,7 @@ def summary(result: Outcome, out: TextIO) -> int:
 
 def run_plan(plan: Plan, *, runs_root: str | Path, out: TextIO | None = None, **options: Any) -> int:
     """`luseg sweep` without the printing options: the plan's notes, its items, the summary; the exit code.
-    `options` are `execute`'s (shard, device, experiments, bench, skip_bench, on_item)."""
+    `options` are `execute`'s (shard, device, experiments, bench, skip_bench, on_item, workers)."""
     out = out or sys.stdout
     for note in plan.notes:
         print(note, file=out)

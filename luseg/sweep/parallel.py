@@ -102,7 +102,7 @@ def _die_with_parent(parent: int) -> None:
 
 def _worker(
     *, plan: Plan, runs_root: Path, device: str | None, experiments: Path, prefix: str, log: Path, parent: int,
-    slot: ctypes.Array,
+    slot: ctypes.Array, workers: int,
 ) -> None:  # fmt: skip
     """One worker process: one thread, stderr to `log`, stdout prefixed; exits with the sweep's code.
     `slot` (shared memory) holds the folder of the item it works on, for the parent to name if it dies."""
@@ -121,7 +121,7 @@ def _worker(
     try:
         with sigterm_as_interrupt():  # also between runs and while waiting for one
             code = run_plan(plan, runs_root=runs_root, device=device, experiments=experiments, skip_bench=True,
-                            on_item=lambda folder: _set(slot, folder))  # fmt: skip
+                            on_item=lambda folder: _set(slot, folder), workers=workers)  # fmt: skip
     except LusegError as err:
         print(f"error: {err}", file=sys.stderr)
         code = 2
@@ -198,7 +198,7 @@ def run_workers(
         for k in range(jobs):
             kwargs = dict(plan=plan, runs_root=runs_root, device=device, experiments=experiments,
                           prefix=f"[shard {k}] ", log=logs / f"shard-{k}.log", parent=os.getpid(),
-                          slot=slots[k])  # fmt: skip
+                          slot=slots[k], workers=jobs)  # fmt: skip
             proc = spawn.Process(target=_worker, kwargs=kwargs, name=f"shard-{k}")
             proc.start()
             procs.append(proc)

@@ -37,14 +37,18 @@ class Entry(NamedTuple):
 @dataclass
 class Progress:
     """The printed lines: each starts with the item's `[k/N] name (label, seed s)` head; the line that
-    starts work on an item adds the elapsed time and the ETA, the mean time of the items worked on so
-    far times the number of items left."""
+    starts work on an item adds the elapsed time and the ETA: the mean time of the items worked on so
+    far, times the items not yet finished, over the `workers` sharing the plan. `unfinished` counts
+    them on disk, so items other workers finished are not counted again (without it: the items this
+    process has not started)."""
 
     say: Callable[[str], None]
     total: int
     left: set[str]  # run ids still to train or bench
     spent: list[float] = field(default_factory=list)  # seconds of each item worked on
     start: float = field(default_factory=time.perf_counter)
+    workers: int = 1  # processes working through the same plan (`luseg reproduce --jobs`)
+    unfinished: Callable[[], int] | None = None  # items without a finished copy, the one starting included
 
     def head(self, entry: Entry) -> str:
         item = entry.item
@@ -54,7 +58,9 @@ class Progress:
 
     def starting(self, item: Item, head: str, what: str) -> None:
         """Say that work (`what`: training, resuming, benchmarking) on `item` starts; it is no longer left."""
-        eta = duration(sum(self.spent) / len(self.spent) * len(self.left)) if self.spent else "n/a"
+        left = self.unfinished() if self.unfinished is not None else len(self.left)
+        mean = sum(self.spent) / len(self.spent) if self.spent else None
+        eta = "n/a" if mean is None else duration(mean * left / max(1, self.workers))
         self.left.discard(item.run_id)
         self.say(f"{head}: {what} (elapsed {duration(time.perf_counter() - self.start)}, ETA {eta})")
 
