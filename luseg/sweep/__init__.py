@@ -8,6 +8,7 @@ tries its items, coming back to held ones; its progress lines and ETA), `execute
 bench; skip finished, resume, run locks), `parallel` (N one-thread workers over one plan),
 `slurm_jobs` (a plan's Slurm job arrays and what each waits for), `slurm_status` (the records a Slurm job leaves,
 the queue, `--status`), `slurm_task` (what runs inside a Slurm job: its log, signals and requeue, DDP ranks),
-`slurm` (`--launcher slurm`: submitting through submitit), `cli` (`luseg sweep`). `luseg reproduce` (data, sweeps,
-tables) sits above this layer and the report, in `luseg/reproduce.py`.
+`slurm` (`--launcher slurm`: submitting through submitit), `cli` (`luseg sweep`), `wall_clock` (how long each
+`luseg reproduce` took: `reproduce-<profile>.jsonl`, the wall-time line of Table I). `luseg reproduce` (data,
+sweeps, tables) sits above this layer and the report, in `luseg/reproduce.py`.
 """
