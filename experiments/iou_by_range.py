@@ -24,6 +24,7 @@ import torch
 
 from luseg.data.build import build_dataset
 from luseg.data.files import read_depth
+from luseg.errors import LusegError
 from luseg.evaluation.evaluate import load_run_model
 from luseg.runs import Run
 
@@ -71,7 +72,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", nargs="+", help="run folders, or label=RUN,RUN,... to sum seeds")
     p.add_argument("--bands", default="0,5,10,20", help="lower band edges in metres (default: 0,5,10,20)")
     p.add_argument("--split", default="test")
-    p.add_argument("--data-root", default=None, help="dataset folder (default: each run's data.root)")
+    p.add_argument(
+        "--data-root", default=None, help="dataset folder (default: each run's data.root, from here)"
+    )
     args = p.parse_args(argv)
     bands = sorted(float(b) for b in args.bands.split(","))
     edges = [*bands, float("inf")]
@@ -80,7 +83,11 @@ def main(argv: list[str] | None = None) -> int:
     for spec in args.runs:
         label, _, paths = spec.rpartition("=")
         folders = [Path(x) for x in paths.split(",")]
-        counts = sum(band_counts(f, bands, args.split, args.data_root) for f in folders)
+        try:
+            counts = sum(band_counts(f, bands, args.split, args.data_root) for f in folders)
+        except LusegError as err:  # a relative data.root read from another folder, a missing checkpoint
+            print(f"error: {err}", file=sys.stderr)
+            return 2
         for b, c in enumerate(counts):
             print(
                 f"| {label or folders[0].name} | {band_name(edges[b], edges[b + 1])} | {iou(c, NEGATIVE):.1f} | "
