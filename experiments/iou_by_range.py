@@ -48,9 +48,9 @@ def band_counts(run_dir: Path, bands: list[float], split: str, data_root: str | 
             label = item["label"].numpy()
             raw = read_depth(dataset.files[i].depth)
             if raw.dtype != np.uint16 or scale is None:
-                raise SystemExit(f"{dataset.files[i].depth}: no metric depth (16-bit millimetres expected)")
+                raise LusegError(f"{dataset.files[i].depth}: no metric depth (16-bit millimetres expected)")
             if raw.shape != label.shape:
-                raise SystemExit(f"{run_dir}: data.size resizes the frames; run this at the stored size")
+                raise LusegError(f"{run_dir}: data.size resizes the frames; run this at the stored size")
             metres = raw.astype(np.float64) * scale
             band = np.searchsorted(edges, metres, side="right") - 1
             keep = (raw > 0) & (label != 255) & (band >= 0) & (band < len(bands))
@@ -85,7 +85,7 @@ def main(argv: list[str] | None = None) -> int:
         folders = [Path(x) for x in paths.split(",")]
         try:
             counts = sum(band_counts(f, bands, args.split, args.data_root) for f in folders)
-        except LusegError as err:  # a relative data.root read from another folder, a missing checkpoint
+        except LusegError as err:  # a relative data.root read from elsewhere, no checkpoint, no metric depth
             print(f"error: {err}", file=sys.stderr)
             return 2
         for b, c in enumerate(counts):

@@ -58,9 +58,10 @@ class Progress:
 
     def starting(self, item: Item, head: str, what: str) -> None:
         """Say that work (`what`: training, resuming, benchmarking) on `item` starts; it is no longer left."""
-        left = self.unfinished() if self.unfinished is not None else len(self.left)
-        mean = sum(self.spent) / len(self.spent) if self.spent else None
-        eta = "n/a" if mean is None else duration(mean * left / max(1, self.workers))
+        eta = "n/a"
+        if self.spent:  # the folders are read only once there is a mean to multiply
+            left = self.unfinished() if self.unfinished is not None else len(self.left)
+            eta = duration(sum(self.spent) / len(self.spent) * left / max(1, self.workers))
         self.left.discard(item.run_id)
         self.say(f"{head}: {what} (elapsed {duration(time.perf_counter() - self.start)}, ETA {eta})")
 
