@@ -78,8 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     bands = sorted(float(b) for b in args.bands.split(","))
     edges = [*bands, float("inf")]
-    print("| Run | Band | IoU crater | IoU rock | crater px | rock px |")
-    print("| --- | --- | ---: | ---: | ---: | ---: |")
+    rows = []
     for spec in args.runs:
         label, _, paths = spec.rpartition("=")
         folders = [Path(x) for x in paths.split(",")]
@@ -89,10 +88,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {err}", file=sys.stderr)
             return 2
         for b, c in enumerate(counts):
-            print(
+            rows.append(
                 f"| {label or folders[0].name} | {band_name(edges[b], edges[b + 1])} | {iou(c, NEGATIVE):.1f} | "
                 f"{iou(c, POSITIVE):.1f} | {c[NEGATIVE].sum()} | {c[POSITIVE].sum()} |"
             )
+    print("| Run | Band | IoU crater | IoU rock | crater px | rock px |")
+    print("| --- | --- | ---: | ---: | ---: | ---: |")
+    print("\n".join(rows))
     return 0
 
 
