@@ -24,6 +24,7 @@ def _handler(args: argparse.Namespace) -> int:
         clearance=args.clearance_m,
         config=args.config,
         frames_per_terrain=args.frames_per_terrain,
+        extra_test_terrains=args.extra_test_terrains,
         overwrite=args.overwrite,
         progress=not args.quiet,
         lock=dataset_lock,
@@ -59,6 +60,9 @@ def register(commands) -> None:
     p.add_argument("--clearance-m", type=float, default=None, help="obstacle height/depth threshold (0.10)")
     p.add_argument("--config", default=None, help="scene-preset YAML merged over data_tools/scenes.yaml")
     p.add_argument("--frames-per-terrain", type=int, default=None, help="trajectory length in frames (64)")
+    p.add_argument("--extra-test-terrains", type=int, default=0,
+                   help="whole test terrains added after the proportional split; train and validation "
+                   "stay as without them (default 0)")  # fmt: skip
     p.add_argument("--overwrite", action="store_true",
                    help="replace the dataset an earlier `luseg simulate` wrote in --out (only the files it wrote)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -184,6 +184,30 @@ def test_plan_reproduces_the_paper_proportions():
     assert max(len(p.names) for p in plans) <= 48
 
 
+def test_extra_test_terrains_add_test_terrains_and_change_nothing_else(runs, tmp_path, tiny_config, capsys):
+    base, more = runs[0], tmp_path / "more"
+    assert simulate(more, tiny_config, "--workers", "1", "--extra-test-terrains", "3") == 0
+    for s in ("train", "validation"):  # the same frames, byte for byte: training does not change
+        assert (more / f"{s}.txt").read_bytes() == (base / f"{s}.txt").read_bytes()
+        for n in (base / f"{s}.txt").read_text().split():
+            for sub, ext in (("image", "png"), ("depth", "png"), ("label", "png")):
+                assert (more / sub / f"{n}.{ext}").read_bytes() == (base / sub / f"{n}.{ext}").read_bytes()
+    old_test = set((base / "test.txt").read_text().split())
+    new_test = set((more / "test.txt").read_text().split())
+    added = new_test - old_test
+    assert old_test < new_test and len(added) == 3 * 3  # 3 terrains of frames_per_terrain = 3 frames
+    terrains = {n.split("_f")[0] for n in added}
+    families = {t.split("_")[0] for t in terrains}
+    assert len(terrains) == 3 and families == {"HF", "HR", "LF"}  # the families in turn
+    record = json.loads((more / "simulate.json").read_text())
+    assert record["frames"] == 12 + 9 and record["extra_test_terrains"] == 3
+    assert record["split_frames"]["test"] == len(new_test)
+    assert simulate(tmp_path / "neg", tiny_config, "--extra-test-terrains", "-1") == 2
+    assert simulate(tmp_path / "rnd", tiny_config, "--extra-test-terrains", "2", "--split", "random") == 2
+    assert len(capsys.readouterr().err.strip().splitlines()) == 2
+    assert not (tmp_path / "neg").exists() and not (tmp_path / "rnd").exists()
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGKILL])
 def test_interrupted_run_leaves_no_torn_files(tmp_path, tiny_config, sig):
     out = tmp_path / "cut"

@@ -4,6 +4,12 @@ Default split is terrain-disjoint: whole terrains (trajectories) are assigned to
 paper's 3085 : 1028 : 1030 proportions *within every family*, so every split has every family and no terrain
 contributes near-duplicate frames to two splits. `random` keeps the paper's frame-level random split for
 comparison. Counts are apportioned exactly (largest remainder), so the totals always add up.
+
+`extra_test_terrains` adds whole test terrains *after* that plan (families in turn, each a full trajectory).
+A model's test score varies with the terrains it is scored on as well as with its training seed; more test
+terrains shrink the first part at the cost of simulation seconds and evaluation only. Because they come after
+the proportional plan, every other terrain keeps its index, and so its seed and its frames: train and validation
+are byte-identical to the same arguments without them, and training does not change.
 """
 
 from __future__ import annotations
@@ -77,8 +83,14 @@ def build_plan(
     split_weights: Mapping[str, float],
     frames_per_terrain: int,
     split: str = "terrain",
+    extra_test_terrains: int = 0,
 ) -> list[TerrainPlan]:
-    """Terrains in capture order (family, then split, then trajectory); names sort in that order."""
+    """Terrains in capture order (family, then split, then trajectory), then the extra test terrains;
+    names sort in capture order within a family."""
+    if extra_test_terrains < 0:
+        raise ValueError(f"extra test terrains must be >= 0, got {extra_test_terrains}")
+    if extra_test_terrains and split != "terrain":
+        raise ValueError("extra test terrains need the terrain split (a random split has no test terrains)")
     weights = [float(mix.get(f, 0.0)) for f in families]
     if sum(weights) <= 0:
         weights = [1.0] * len(families)
@@ -100,6 +112,9 @@ def build_plan(
                 index += 1
     else:
         raise ValueError(f"unknown split mode {split!r} (terrain | random)")
+    for k in range(extra_test_terrains):
+        plans.append(_plan(index, families[k % len(families)], "test", frames_per_terrain))
+        index += 1
     return plans
 
 

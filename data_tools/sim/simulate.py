@@ -74,6 +74,7 @@ def simulate(
     clearance: float | None = None,
     config: str | Path | None = None,
     frames_per_terrain: int | None = None,
+    extra_test_terrains: int = 0,
     overwrite: bool = False,
     progress: bool = True,
     on_tick=None,
@@ -83,6 +84,8 @@ def simulate(
 
     size: (height, width) or a HEIGHTxWIDTH string like `--size` (default: the presets' 480x640).
     clearance: the label clearance (m), written into every family's parameters (default: the presets').
+    extra_test_terrains: whole test terrains added after the proportional split (data_tools.sim.plan); the
+        record's `frames` counts them, `extra_test_terrains` says how many there are.
     lock: the dataset folder's lock, held while writing (None: no lock; module docstring).
     """
     size = image_size(size)
@@ -100,7 +103,14 @@ def simulate(
     fpt = int(frames_per_terrain or defaults["trajectory"]["frames_per_terrain"])
     if fpt < 1:
         raise LusegError(f"--frames-per-terrain must be >= 1, got {fpt}")
-    plans = planning.build_plan(frames, families, defaults["mix"], defaults["splits"], fpt, split)
+    if extra_test_terrains < 0:
+        raise LusegError(f"--extra-test-terrains must be >= 0, got {extra_test_terrains}")
+    if extra_test_terrains and split != "terrain":
+        raise LusegError("--extra-test-terrains needs --split terrain (a random split has no test terrains)")
+    plans = planning.build_plan(
+        frames, families, defaults["mix"], defaults["splits"], fpt, split, int(extra_test_terrains)
+    )
+    made = sum(len(p.names) for p in plans)
     splits = planning.assign_splits(plans, defaults["splits"], seed)
     scene_of = {n: p.family for p in plans for n in p.names}
     jobs = [TerrainJob(p.index, p.family, p.names, int(seed), params[p.family]) for p in plans]
@@ -115,7 +125,8 @@ def simulate(
         summary = _summary(results, plans, splits, families)
         _write_record(Path(out), {
             "dataset": DATASET,
-            "frames": frames,
+            "frames": made,
+            "extra_test_terrains": int(extra_test_terrains),
             "scenes": families,
             "size": [size[1], size[0]] if size else None,  # [W, H]: the record the report reads as W×H
             "seed": int(seed),
@@ -132,7 +143,7 @@ def simulate(
         **summary,
         "seconds": seconds,
         "terrains": len(plans),
-        "frames": frames,
+        "frames": made,
         "workers": workers,
         "cpu_stages": _stage_sums(results, "cpu"),
         "wall_stages": _stage_sums(results, "wall"),
