@@ -42,7 +42,7 @@ from luseg.errors import LusegError
 from luseg.report.cli import write_report
 from luseg.runs import Run, check_name
 from luseg.sweep import slurm, wall_clock
-from luseg.sweep.datasets import ensure_dataset
+from luseg.sweep.datasets import check_made_as_asked, ensure_dataset
 from luseg.sweep.execute import run_plan
 from luseg.sweep.parallel import Death, run_workers
 from luseg.sweep.plan import Plan, build_plan
@@ -140,6 +140,8 @@ def make_data(plan: Plan, profile: str) -> bool:
         summary = ensure_dataset(ds, profile, root, say)
         if summary is not None:
             say(f"wrote {summary.get('frames')} frames to {root}")
+    for ds, root in plan.default_simulated():  # a folder from an older YAML is refused, not trained on
+        check_made_as_asked(ds, profile, root)
     return bool(todo)
 
 

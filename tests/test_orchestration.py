@@ -25,9 +25,16 @@ from conftest import TINY_RECIPE, assert_refused
 from processes import assert_all_gone, descendants, gated_model_source, lock_pid, stop, wait_until
 
 from luseg.errors import LusegError
-from luseg.reproduce import lost_work
+from luseg.reproduce import lost_work, reproduce
 from luseg.runs import run_threads, write_json
-from luseg.sweep.datasets import SIM_DONE, SIM_MANIFEST, dataset_state, ensure_dataset, load_dataset
+from luseg.sweep.datasets import (
+    SIM_DONE,
+    SIM_MANIFEST,
+    dataset_state,
+    ensure_dataset,
+    load_dataset,
+    stale_arguments,
+)
 from luseg.sweep.parallel import Death
 
 DRIVER = (
@@ -267,6 +274,34 @@ def test_no_run_trains_on_an_incomplete_dataset_and_reproduce_finishes_it(
             p.read_bytes() for p in (ready / rel).iterdir()
         ), rel  # byte-identical to the uninterrupted run
     assert ensure_dataset(load_dataset("sim", exp), "tiny", "data/sim", said.append) is None  # ready: nothing
+
+
+def test_a_folder_made_with_other_arguments_is_refused_not_trained_on(setup, tmp_path, monkeypatch, capsys):
+    exp, _, ready = setup
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("LUSEG_EXPERIMENTS", str(exp))
+    root = tmp_path / "data" / "sim"
+    shutil.copytree(ready, root)
+    ds = load_dataset("sim", exp)
+    record = json.loads((root / SIM_DONE).read_text())
+    assert record["arguments"]["frames"] == 12 and stale_arguments(ds, "tiny", "data/sim") == []
+    # A folder from before the YAML asked for more frames or extra test terrains: refused in one line.
+    record["arguments"].update(frames=10, extra_test_terrains=2)
+    (root / SIM_DONE).write_text(json.dumps(record))
+    assert stale_arguments(ds, "tiny", "data/sim") == ["frames: made 10, asked 12"]
+    with pytest.raises(LusegError) as refused:
+        reproduce("tiny", runs_root=tmp_path / "runs", experiments=exp, jobs=1, device="cpu")
+    assert str(refused.value).startswith(
+        "data/sim holds Orch-sim made with other arguments than experiments/datasets/sim.yaml asks for "
+        "the tiny profile (frames: made 10, asked 12): move the folder aside"
+    )
+    assert not (tmp_path / "runs").exists()  # refused before anything is written
+    # A record from before the simulator wrote its arguments is read from its other fields.
+    old = {k: v for k, v in record.items() if k != "arguments"}
+    (root / SIM_DONE).write_text(json.dumps({**old, "frames": 12}))
+    assert stale_arguments(ds, "tiny", "data/sim") == []
+    (root / SIM_DONE).write_text(json.dumps({**old, "frames": 12, "size": [48, 32]}))
+    assert stale_arguments(ds, "tiny", "data/sim") == ["size: made 32x48, asked 32x32"]
 
 
 # --- C: names, never paths ---------------------------------------------------------------------------

@@ -127,6 +127,14 @@ def simulate(
             "dataset": DATASET,
             "frames": made,
             "extra_test_terrains": int(extra_test_terrains),
+            # What was asked, in `luseg simulate` flag names: what `luseg reproduce` compares with the
+            # dataset YAML before it trains on a folder that is already there.
+            "arguments": {
+                "frames": int(frames), "size": f"{size[0]}x{size[1]}" if size else None, "seed": int(seed),
+                "split": split, "scenes": ",".join(families), "clearance_m": clearance,
+                "config": str(config) if config else None, "frames_per_terrain": fpt,
+                "extra_test_terrains": int(extra_test_terrains),
+            },
             "scenes": families,
             "size": [size[1], size[0]] if size else None,  # [W, H]: the record the report reads as W×H
             "seed": int(seed),

@@ -15,7 +15,9 @@ manifest and no simulate.json is being written or was cut short: no sweep trains
 (`luseg.sweep.locks.dataset_lock`), so a second caller waits and then finds it ready.
 
 Run ids hash the config, not the data, so a sweep manifest records the dataset (`dataset_record`) with
-the description the generator left in its folder (`dataset_meta`).
+the description the generator left in its folder (`dataset_meta`). For the same reason `luseg reproduce`
+refuses a finished folder whose recorded arguments differ from those the YAML now asks for
+(`check_made_as_asked`): a dataset made by an older YAML is never trained on as if it were the current one.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from typing import Any
 
 from luseg.config import EXPERIMENTS, load_yaml
 from luseg.data.files import SIM_DONE, SIM_MANIFEST, simulation_incomplete  # noqa: F401 (re-exported)
+from luseg.data.size import parse_size
 from luseg.errors import LusegError
 from luseg.plugins import import_optional
 from luseg.runs import read_json
@@ -130,6 +133,52 @@ def dataset_state(root: str | Path) -> str:
     return "ready"
 
 
+def made_arguments(record: Mapping[str, Any]) -> dict[str, Any]:
+    """The `luseg simulate` arguments a simulate.json says made the folder; a record from before the
+    simulator wrote them gives what its other fields tell (it could not add extra test terrains)."""
+    if isinstance(record.get("arguments"), dict):
+        return dict(record["arguments"])
+    made = {k: record[k] for k in ("frames", "seed", "split", "frames_per_terrain") if k in record}
+    if isinstance(record.get("size"), list) and len(record["size"]) == 2:
+        made["size"] = f"{record['size'][1]}x{record['size'][0]}"  # the record is [W, H]
+    return {**made, "extra_test_terrains": 0}
+
+
+def stale_arguments(dataset: Mapping[str, Any], profile: str, root: str | Path) -> list[str]:
+    """`key: made A, asked B` for each `simulate:` argument of the YAML that the finished folder's
+    record contradicts (arguments the record does not hold, like workers, are not compared)."""
+    asked = simulate_args(dataset, profile)
+    path = Path(root) / SIM_DONE
+    if asked is None or not path.is_file():
+        return []
+    made = made_arguments(read_json(path))
+    return [
+        f"{key}: made {made[key]}, asked {value}"
+        for key, value in asked.items()
+        if key in made and _argument(key, made[key]) != _argument(key, value)
+    ]
+
+
+def check_made_as_asked(dataset: Mapping[str, Any], profile: str, root: str | Path) -> None:
+    """One-line error when a finished folder was made with other arguments than the YAML asks for: a
+    dataset from an older version of the YAML is never trained on as if it were the current one."""
+    stale = stale_arguments(dataset, profile, root)
+    if stale:
+        raise LusegError(
+            f"{root} holds {dataset.get('name')} made with other arguments than {_yaml_name(dataset)} "
+            f"asks for the {profile} profile ({'; '.join(stale)}): move the folder aside and rerun to "
+            "make it again, or pass --data to train on it as it is"
+        )
+
+
+def _argument(key: str, value: Any) -> Any:
+    if value is None:
+        return None
+    if key == "size":
+        return parse_size(str(value))
+    return str(value).replace(" ", "")
+
+
 def ensure_dataset(
     dataset: Mapping[str, Any], profile: str, root: str | Path, say: Callable[[str], None]
 ) -> dict[str, Any] | None:
@@ -139,6 +188,7 @@ def ensure_dataset(
     with lock_or_wait(lambda wait: dataset_lock(root, wait), say):
         state = dataset_state(root)
         if state == "ready":
+            check_made_as_asked(dataset, profile, root)
             return None
         cut = (
             " (an earlier simulation into it was cut short: it is finished now)"
@@ -147,6 +197,11 @@ def ensure_dataset(
         )
         say(f"{simulate_hint(dataset, profile, str(root))}{cut}")
         return generate(dataset, profile, root)
+
+
+def _yaml_name(dataset: Mapping[str, Any]) -> str:
+    path = Path(str(dataset.get("file", "")))
+    return f"experiments/datasets/{path.name}" if path.name else "the dataset YAML"
 
 
 def dataset_meta(root: str | Path) -> tuple[dict[str, Any] | None, str | None]:

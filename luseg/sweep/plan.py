@@ -132,6 +132,18 @@ class Plan:
                 out.setdefault(str(root), (ds, root))
         return list(out.values())
 
+    def default_simulated(self) -> list[tuple[Mapping[str, Any], str]]:
+        """(dataset description, root) of each simulated dataset the plan reads from the folder its YAML
+        names (not one given with --data), once: the folders whose arguments reproduce checks."""
+        out: dict[str, tuple[Mapping[str, Any], str]] = {}
+        for entry in self.roots.values():
+            ds, root = entry["dataset"], entry["root"]
+            if simulate_args(ds, self.profile) is not None and root == dataset_profile(ds, self.profile).get(
+                "root"
+            ):
+                out.setdefault(str(root), (ds, root))
+        return list(out.values())
+
 
 @dataclass(frozen=True)
 class _Sources:
