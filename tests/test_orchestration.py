@@ -33,6 +33,7 @@ from luseg.sweep.datasets import (
     dataset_state,
     ensure_dataset,
     load_dataset,
+    made_arguments,
     stale_arguments,
 )
 from luseg.sweep.parallel import Death
@@ -302,6 +303,10 @@ def test_a_folder_made_with_other_arguments_is_refused_not_trained_on(setup, tmp
     assert stale_arguments(ds, "tiny", "data/sim") == []
     (root / SIM_DONE).write_text(json.dumps({**old, "frames": 12, "size": [48, 32]}))
     assert stale_arguments(ds, "tiny", "data/sim") == ["size: made 32x48, asked 32x32"]
+    # One whose frames count the extra test terrains it names: 12 asked + 2 terrains of 3 frames.
+    (root / SIM_DONE).write_text(json.dumps({**old, "frames": 18, "extra_test_terrains": 2}))
+    assert made_arguments(json.loads((root / SIM_DONE).read_text()))["frames"] == 12
+    assert stale_arguments(ds, "tiny", "data/sim") == []
 
 
 # --- C: names, never paths ---------------------------------------------------------------------------

@@ -130,8 +130,8 @@ def simulate(
             # What was asked, in `luseg simulate` flag names: what `luseg reproduce` compares with the
             # dataset YAML before it trains on a folder that is already there.
             "arguments": {
-                "frames": int(frames), "size": f"{size[0]}x{size[1]}" if size else None, "seed": int(seed),
-                "split": split, "scenes": ",".join(families), "clearance_m": clearance,
+                "frames": int(frames), "size": _size_made(params, families), "seed": int(seed),
+                "split": split, "scenes": scene_list, "clearance_m": clearance,
                 "config": str(config) if config else None, "frames_per_terrain": fpt,
                 "extra_test_terrains": int(extra_test_terrains),
             },
@@ -212,6 +212,12 @@ def _effective_clearance(params: dict[str, dict]) -> float | dict[str, float]:
     """The obstacle clearance the labels were made with: one value, or one per family if they differ."""
     values = {fam: labels.clearance(p) for fam, p in params.items()}
     return next(iter(values.values())) if len(set(values.values())) == 1 else values
+
+
+def _size_made(params: dict, families: list[str]) -> str:
+    """HEIGHTxWIDTH of the frames, as `--size` spells it (the presets' camera when no size was asked)."""
+    cam = params[families[0]]["camera"]
+    return f"{int(cam['height'])}x{int(cam['width'])}"
 
 
 def _summary(results: list[dict], plans, splits: dict[str, list[str]], families: list[str]) -> dict:

@@ -24,10 +24,10 @@ profiles:
     root: data/lunarseg-smoke
     simulate: {frames: 48, size: 64x96, seed: 0}
   cpu:                        # the default of nox -s reproduce_tables; frames at the training size (96x128
-    root: data/lunarseg-sim   # HxW: no resampling of labels), 16-frame trajectories: 50 terrains, not 9;
+    root: data/lunarseg-sim   # HxW: no resampling of labels), 16-frame trajectories: 32 train, 12 validation
     simulate: {frames: 800, size: 96x128, seed: 0, frames_per_terrain: 16, extra_test_terrains: 36}
-    # 36 extra test terrains: 48 in all, not 12 (docs/simulator.md#splits), so the choice of test terrains
-    # adds little to the seed-to-seed spread; train and validation are those of the 800 frames alone.
+    # terrains, not 9 in all; 36 extra test terrains make 48, not 12 (docs/simulator.md#splits), so the choice
+    # of test terrains adds less to the seed-to-seed spread; train and validation are those of the 800 frames.
   gpu:                        # one GPU, ~10 min for main + ablation: twice the cpu frames at 240x320
     root: data/lunarseg-sim-240
     simulate: {frames: 1600, size: 240x320, seed: 0, frames_per_terrain: 16}

@@ -135,13 +135,17 @@ def dataset_state(root: str | Path) -> str:
 
 def made_arguments(record: Mapping[str, Any]) -> dict[str, Any]:
     """The `luseg simulate` arguments a simulate.json says made the folder; a record from before the
-    simulator wrote them gives what its other fields tell (it could not add extra test terrains)."""
+    simulator wrote them gives what its other fields tell (its `frames` counts the extra test terrains
+    it names; a record without them could not add any)."""
     if isinstance(record.get("arguments"), dict):
         return dict(record["arguments"])
     made = {k: record[k] for k in ("frames", "seed", "split", "frames_per_terrain") if k in record}
     if isinstance(record.get("size"), list) and len(record["size"]) == 2:
         made["size"] = f"{record['size'][1]}x{record['size'][0]}"  # the record is [W, H]
-    return {**made, "extra_test_terrains": 0}
+    made["extra_test_terrains"] = int(record.get("extra_test_terrains", 0))
+    if "frames" in made:
+        made["frames"] -= made["extra_test_terrains"] * int(record.get("frames_per_terrain", 0))
+    return made
 
 
 def stale_arguments(dataset: Mapping[str, Any], profile: str, root: str | Path) -> list[str]:
