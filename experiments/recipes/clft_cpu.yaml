@@ -3,8 +3,13 @@
 #                           fine-tuning rate for ImageNet ViT weights; here the ViT starts from random init)
 #   train.epochs/plateau    a cap of 40 epochs; the run stops once the best validation mIoU of the last 5
 #                           epochs beats the best before them by < 0.5 points (not before epoch 10)
-#   train.schedule          linear warm-up (30 iterations), then lr x0.9 per epoch: the decay does not depend
-#                           on when the run stops, so a run that stops on its plateau is the same whatever the cap
+#   train.schedule          linear warm-up over 300 iterations (5 epochs), then lr x0.9 per epoch: the decay does
+#                           not depend on when the run stops, so a run that stops on its plateau is the same
+#                           whatever the cap. The other cpu recipes warm up for 30 iterations; with 30, CLFT seed 1
+#                           (AMD EPYC Zen 5, 2026-12-25) never left the all-background start: validation mIoU 0.0
+#                           for 10 epochs, then the plateau rule stopped it. With 300 the same seed reached 3.2 and
+#                           11.0 validation mIoU at epochs 2 and 3 (pilot; validation only). A ViT from random init
+#                           at AdamW 1e-3 and batch 8 needs the longer ramp.
 #   model.lovasz_weight     1 (Lovász beside CLFT's class-weighted CE)
 #   data.depth_mode         inverse
 # Pilots (seed 0, LunarSeg-sim 800 frames at 96x128, 2026-12-17, AMD EPYC 2 cores, AVX2 only): decoder
@@ -15,7 +20,7 @@ train:
   plateau: {window: 5, min_gain: 0.5, min_epochs: 10}
   batch_size: 8
   optimizer: {name: adamw, lr: 1.0e-3, weight_decay: 1.0e-2, no_decay_norm_bias: true}
-  schedule: {name: exponential, gamma: 0.9, warmup_iters: 30, warmup_ratio: 0.01}
+  schedule: {name: exponential, gamma: 0.9, warmup_iters: 300, warmup_ratio: 0.01}
   grad_clip: null
   precision: fp32
   channels_last: false
