@@ -155,6 +155,8 @@ RULES: dict[str, Rule] = {
     "train.plateau.min_gain": Rule("number", lo=0),  # points of mIoU
     "train.plateau.min_epochs": INT0_NULL,
     "train.grad_clip": Rule("number", lo=0, null=True),  # 0 or null: no clipping
+    "train.ema": Rule("mapping", null=True),  # validate / select an EMA of the weights (training.averaging)
+    "train.ema.decay": Rule("number", lo=0, hi=0.99999, lo_open=True),
     "train.precision": Rule("str", choices=("fp32", "bf16", "amp")),
     "train.deterministic": BOOL,
     "train.channels_last": BOOL,

@@ -216,6 +216,7 @@ def test_interleaved_rows_are_timed_side_by_side(tmp_path, capsys):
     assert [r["precision"] for r in rows] == ["fp32", "fp32_cl", "fast"]
     assert all(r["interleaved"] and len(r["latencies_ms"]) == 3 for r in rows)
     assert len({tuple(r["load_avg_1m"]) for r in rows}) == 1  # one stretch of time for all three
+    assert len({r["neighbour_cpus"] for r in rows}) == 1 and rows[0]["neighbour_cpus"] >= 0
     assert all("every interleaved form loaded" in r["peak_mem_kind"] for r in rows)
     assert rows[1]["channels_last"] and not rows[0]["channels_last"]  # fp32_cl had its own copy
     assert rows[2]["fast_form"].startswith("torch_") and rows[2]["fast_form_why"] == "forced"  # conftest
@@ -243,3 +244,32 @@ def test_the_fast_row_names_the_form_it_measured_then_reuses_it(tmp_path, capsys
     (again,) = json.loads(out.read_text())
     assert again["fast_form"] == fast["fast_form"] and again["fast_form_why"] == "cached"
     assert again["fast_choice"]["median_ms"] == choice["median_ms"]
+
+
+def test_neighbour_load_counts_other_processes_and_not_this_one(monkeypatch):
+    import resource
+    import subprocess
+    import sys
+
+    from luseg.benchmark import measure
+
+    spin = "import time\nend = time.process_time() + 0.8\nwhile time.process_time() < end: pass"
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    with measure.NeighbourLoad() as shared:  # another process burns 0.8 CPU seconds inside the window
+        subprocess.run([sys.executable, "-c", spin], check=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if shared.cpus is None:
+        pytest.skip("no /proc/stat on this system")
+    child = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    # unrelated processes can only add to it, so the child's share is a lower bound (ticks are 10 ms)
+    assert shared.cpus * shared.seconds >= child - 0.05
+
+    # this process' own CPU time is taken out: the machine busy 3 s over 2 s of wall, 1 s of it ours
+    machine, own, wall = iter([100.0, 103.0]), iter([5.0, 6.0]), iter([10.0, 12.0])
+    monkeypatch.setattr(measure, "_machine_busy_s", lambda: next(machine))
+    monkeypatch.setattr(measure.time, "process_time", lambda: next(own))
+    monkeypatch.setattr(measure.time, "perf_counter", lambda: next(wall))
+    with measure.NeighbourLoad() as others:
+        pass
+    monkeypatch.undo()  # the clocks are the time module's own: give them back at once
+    assert others.cpus == 1.0 and others.seconds == 2.0

@@ -335,5 +335,14 @@ def test_runtime_rows_timed_on_a_busy_machine_are_named_in_the_header():
     quiet = BenchRow("a.json", {**base, "precision": "fp32", "load_avg_1m": [0.4, 1.1]})
     busy = BenchRow("a.json", {**base, "precision": "fast", "load_avg_1m": [1.8, 3.6]})
     text = runtime_table("paper", [quiet, busy], [("a.json", Path("a.json"))], "2026-12-21").markdown()
-    assert "- Busy machine:" in text and "fast (load 3.6 on 2 CPUs)" in text and "fp32 (load" not in text
+    assert "- Busy machine:" in text and "fast (1-minute load 3.6 on 2 CPUs)" in text and "fp32 (" not in text
     assert "Busy machine" not in runtime_table("paper", [quiet], [], "2026-12-21").markdown()
+    # A row that measured its neighbours is judged by them, not by a load average that remembers earlier work.
+    alone = BenchRow(
+        "a.json", {**base, "precision": "fp32", "load_avg_1m": [2.5, 2.3], "neighbour_cpus": 0.02}
+    )
+    shared = BenchRow(
+        "a.json", {**base, "precision": "fast", "load_avg_1m": [0.1, 0.4], "neighbour_cpus": 0.9}
+    )
+    text = runtime_table("paper", [alone, shared], [], "2026-12-21").markdown()
+    assert "fast (other processes used 0.90 of 2 CPUs)" in text and "fp32 (" not in text

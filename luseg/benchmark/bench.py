@@ -10,8 +10,9 @@ Weights are random (`luseg.benchmark.synthetic`); every row says `weights: rando
 
 Cost columns: `params` = parameters of the inference network (`model.parameters()`; the LuSeg Stage II
 teacher is outside the module tree and not counted); `gmacs` and peak memory as `measure` explains.
-Every row records the hardware (`luseg.hardware.machine`), the date and the 1-minute load average
-before and after it (a busy machine makes CPU numbers noisy).
+Every row records the hardware (`luseg.hardware.machine`), the date, the 1-minute load average
+before and after it, and the CPUs other processes kept busy while it was timed (`neighbour_cpus`; a
+busy machine makes CPU numbers noisy).
 
 Precisions: the bench forms of `luseg.inference.precision.PRECISIONS` (fp32, fp32_cl, tf32, bf16,
 fast_fp32, fast, fast_compile, cuda_graphs, onnxruntime, onnxruntime_int8; `int8_reference` only with
@@ -41,6 +42,7 @@ from torch import nn
 from luseg.benchmark.bench_rows import add_speedups, format_table, progress_line
 from luseg.benchmark.measure import (
     GMACS_NOTE,
+    NeighbourLoad,
     PeakMemory,
     count_gmacs,
     latency_stats,
@@ -232,7 +234,7 @@ def _bench_model(
         model_id=config_id(cfg["model"]["name"], cfg["model"]),
     )  # fmt: skip
     rows = []
-    for precision, times, mem, extra, load in measured(model, prepare, opts, device):
+    for precision, times, mem, extra, machine_load in measured(model, prepare, opts, device):
         record = PRECISIONS[precision]
         row = {
             **common,
@@ -247,7 +249,7 @@ def _bench_model(
             "interleaved": opts.interleave,
             "hardware": measured_on(device),
             "date": timestamp(),
-            "load_avg_1m": load,
+            **machine_load,
         }
         rows.append(row)
         progress(progress_line(row))
@@ -255,7 +257,7 @@ def _bench_model(
     return rows
 
 
-Measured = tuple[str, list[float], PeakMemory, dict[str, Any], list[float]]
+Measured = tuple[str, list[float], PeakMemory, dict[str, Any], dict[str, Any]]
 Prepare = Callable[[str, nn.Module], contextlib.AbstractContextManager]
 
 
@@ -279,13 +281,13 @@ def _prepared(
 def _in_blocks(
     model: nn.Module, prepare: Prepare, opts: BenchOptions, device: torch.device
 ) -> Iterator[Measured]:
-    """(precision, times, peak memory, facts, load average) of each precision, prepared and timed in turn."""
+    """(precision, times, peak memory, facts, machine load) of each precision, prepared and timed in turn."""
     for precision in opts.precisions:
         load_before = os.getloadavg()[0]
         with prepare(precision, model) as (fn, inputs, extra):
-            with PeakMemory(device) as mem:
+            with PeakMemory(device) as mem, NeighbourLoad() as others:
                 times = time_forward(fn, inputs, opts.runs, opts.warmup, device)
-        yield precision, times, mem, extra, [load_before, os.getloadavg()[0]]
+        yield precision, times, mem, extra, _machine_load(load_before, others)
 
 
 def _interleaved(
@@ -300,10 +302,16 @@ def _interleaved(
             own = copy.deepcopy(model) if PRECISIONS[precision].channels_last else model
             opened[precision] = stack.enter_context(prepare(precision, own))
         calls = {p: (fn, inputs) for p, (fn, inputs, _) in opened.items()}
-        times, memory = time_round_robin(calls, opts.runs, opts.warmup, device)
-    load = [load_before, os.getloadavg()[0]]
+        with NeighbourLoad() as others:
+            times, memory = time_round_robin(calls, opts.runs, opts.warmup, device)
+    load = _machine_load(load_before, others)
     for precision, (_, _, extra) in opened.items():
         yield precision, times[precision], memory[precision], extra, load
+
+
+def _machine_load(load_before: float, others: NeighbourLoad) -> dict[str, Any]:
+    """The row's record of other work: 1-minute load average before / after, and CPUs used by others."""
+    return {"load_avg_1m": [load_before, os.getloadavg()[0]], "neighbour_cpus": others.cpus}
 
 
 # --- all models -------------------------------------------------------------------------------------------

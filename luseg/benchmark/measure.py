@@ -11,6 +11,11 @@ GMACs: `torch.utils.flop_counter.FlopCounterMode` FLOPs / 2 for one forward, cou
 activations or interpolation), i.e. multiply-accumulates, the unit of the reference GMACs that
 tests/test_luseg_models.py checks.
 
+Neighbour load: the CPU time that *other* processes used while the rows were timed, in CPUs
+(`NeighbourLoad`: the machine's busy time from /proc/stat minus this process' own CPU time, over the
+wall time). Unlike the 1-minute load average, which still remembers work that ended before the bench
+started, it covers exactly the timed stretch.
+
 Peak memory: on CPU the process' peak resident set during the measured code (VmHWM after a reset
 through /proc/self/clear_refs; where that is refused, ru_maxrss, the lifetime peak — `PeakMemory.kind`
 says which); on CUDA `torch.cuda.max_memory_allocated`.
@@ -19,6 +24,7 @@ says which); on CUDA `torch.cuda.max_memory_allocated`.
 from __future__ import annotations
 
 import datetime
+import os
 import platform
 import resource
 import statistics
@@ -167,6 +173,35 @@ class PeakMemory:
             self.peak_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         if self.interleaved:
             self.kind += ", over its first timed forward with every interleaved form loaded"
+
+
+def _machine_busy_s() -> float | None:
+    """Seconds of CPU time every process together has used since boot (/proc/stat), None off Linux."""
+    try:
+        with open("/proc/stat") as f:
+            fields = [int(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = fields[3] + (fields[4] if len(fields) > 4 else 0)  # idle + iowait
+    return (sum(fields[:8]) - idle) / os.sysconf("SC_CLK_TCK")  # guest time is already in user
+
+
+class NeighbourLoad:
+    """CPUs that other processes kept busy during the enclosed code (`cpus`; None where not measurable)."""
+
+    def __enter__(self) -> NeighbourLoad:
+        self.cpus: float | None = None
+        self.seconds = 0.0
+        self._start = (_machine_busy_s(), time.process_time(), time.perf_counter())
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        busy, own, wall = _machine_busy_s(), time.process_time(), time.perf_counter()
+        if busy is None or self._start[0] is None or wall <= self._start[2]:
+            return
+        self.seconds = wall - self._start[2]
+        others = (busy - self._start[0]) - (own - self._start[1])
+        self.cpus = round(max(others, 0.0) / self.seconds, 2)
 
 
 def count_gmacs(model_cfg: Mapping[str, Any], batch: Mapping[str, Any]) -> float:

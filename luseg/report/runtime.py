@@ -17,6 +17,7 @@ from luseg.report.table import Column, Table, num, number_column, text_column, t
 
 GPU_ROWS = "rows measured on CUDA are marked by their device"
 NO_GPU = "no GPU numbers exist yet: every row here was measured on a CPU"
+BUSY_NEIGHBOUR_CPUS = 0.25  # other processes using a quarter of a CPU on average while a row was timed
 PROTOCOL = (
     "- Protocol: as `luseg bench` records it (median and p90 over timed runs after warm-up; images/s = "
     "batch × 1000 / median ms); compare rows of one device only, and CPU numbers taken while other work "
@@ -109,16 +110,23 @@ def runtime_table(
 
 
 def _busy_line(bench: Sequence[BenchRow]) -> list[str]:
-    """A line naming the rows timed on a busy machine: a 1-minute load average (recorded by `luseg bench`
-    before and after each row) above the CPU count means other work ran beside the timing."""
+    """A line naming the rows timed on a busy machine.
+
+    A row's `neighbour_cpus` (what other processes used while it was timed, recorded by `luseg bench`)
+    above BUSY_NEIGHBOUR_CPUS counts as busy. Older rows have only the 1-minute load average before and
+    after the row; there a load above the CPU count counts, though it may still remember earlier work.
+    """
     busy = []
     for b in bench:
-        load = b.row.get("load_avg_1m") or []
         cpus = (b.row.get("hardware") or {}).get("cpu_cores") or 0
-        if load and cpus and max(float(v) for v in load) > cpus:
-            busy.append(
-                f"{b.label()} {b.row.get('precision')} (load {max(float(v) for v in load):.1f} on {cpus} CPUs)"
-            )
+        name = f"{b.label()} {b.row.get('precision')}"
+        neighbours = b.row.get("neighbour_cpus")
+        load = b.row.get("load_avg_1m") or []
+        if neighbours is not None:
+            if float(neighbours) > BUSY_NEIGHBOUR_CPUS:
+                busy.append(f"{name} (other processes used {float(neighbours):.2f} of {cpus or '?'} CPUs)")
+        elif load and cpus and max(float(v) for v in load) > cpus:
+            busy.append(f"{name} (1-minute load {max(float(v) for v in load):.1f} on {cpus} CPUs)")
     if not busy:
         return []
     return [f"- Busy machine: these rows were timed while other work ran beside them, so they are slower than a "

@@ -1,1 +1,2 @@
-"""Training one run: the loop, checkpoints, the Stage I teacher, optimisers, reproducibility, interrupts."""
+"""Training one run: the loop, checkpoints, the Stage I teacher, optimisers, weight averaging, reproducibility,
+interrupts."""

@@ -3,7 +3,8 @@
 One loop for every registered model. A model gives `forward(batch) -> dict` (with "logits") and
 `loss(outputs, batch) -> dict` (with "total" and one entry per term); the trainer needs nothing else,
 so the baselines train here unchanged. Per epoch: train (progress bar with the loss terms, lr, ETA),
-validate on the *validation* split (obstacle mIoU), keep `best.pt` by that mIoU (never the test split),
+validate on the *validation* split (obstacle mIoU), keep `best.pt` by that mIoU (never the test split;
+with `train.ema` both use the weight average, luseg.training.averaging),
 append a line to metrics.jsonl, save `last.pt`. At the end: timing.json, the test
 evaluation from `best.pt` (`eval.test_after_train`, default on), then DONE.
 
@@ -51,6 +52,7 @@ from luseg.inference.precision import autocast, lookup
 from luseg.models.registry import build_model
 from luseg.runs import Run, load_checkpoint, model_label, run_id
 from luseg.track.live import LiveTracking
+from luseg.training.averaging import WeightAverage
 from luseg.training.checkpoint import Stateful, TrainState, load_last, save_best, save_last
 from luseg.training.interrupts import TrainingInterrupted, deferred_interrupts, sigterm_as_interrupt
 from luseg.training.optim import build_optimizer, build_scheduler
@@ -94,15 +96,16 @@ class TrainSetup:
     eval_precision: str
     eval_batch_size: int
     num_workers: int
+    ema: WeightAverage | None = None  # `train.ema`: validation and best.pt use the averaged weights
 
     def stateful(self) -> dict[str, Stateful]:
         """The parts whose state last.pt holds, by their key in it."""
-        return {
-            "model": self.model,
-            "optimizer": self.optimizer,
-            "scheduler": self.scheduler,
-            "scaler": self.scaler,
-        }
+        parts = {"model": self.model, "optimizer": self.optimizer, "scheduler": self.scheduler}
+        return parts | {"scaler": self.scaler} | ({"ema": self.ema} if self.ema else {})
+
+    def selected(self) -> nn.Module:
+        """The network that is validated and saved as best.pt: the weight average, if there is one."""
+        return self.ema.model if self.ema else self.model
 
 
 # --- the public entry point ------------------------------------------------------------------------
@@ -219,9 +222,9 @@ def _fit(cfg: dict[str, Any], run: Run, d: Dist, callback: Callback | None) -> P
             set_epoch(s.loader, state.epoch)
             result = train_epoch(s, state, bar, callback)
             start = time.perf_counter()
-            distributed.sync_buffers(d, s.model)
+            distributed.sync_buffers(d, s.selected())
             counts = count_split(
-                s.model, s.val_set, batch_size=s.eval_batch_size, precision=s.eval_precision,
+                s.selected(), s.val_set, batch_size=s.eval_batch_size, precision=s.eval_precision,
                 keep_images=False, channels_last=s.channels_last, num_workers=s.num_workers, dist=d,
             )  # fmt: skip
             result.update(val=counts.total.compute(), val_seconds=time.perf_counter() - start)
@@ -304,6 +307,7 @@ def _build(cfg: Mapping[str, Any], d: Dist) -> TrainSetup:
         scheduler=scheduler, scaler=scaler, precision=precision, grad_clip=tcfg.get("grad_clip"),
         channels_last=bool(tcfg.get("channels_last")), eval_precision=ecfg.get("precision") or "fp32",
         eval_batch_size=int(ecfg.get("batch_size") or tcfg["batch_size"]), num_workers=num_workers,
+        ema=WeightAverage.from_config(tcfg, model),
     )  # fmt: skip
 
 
@@ -328,6 +332,8 @@ def train_epoch(s: TrainSetup, state: TrainState, bar: tqdm, callback: Callback 
             torch.nn.utils.clip_grad_norm_(s.model.parameters(), float(s.grad_clip))
         s.scaler.step(s.optimizer)
         s.scaler.update()
+        if s.ema:
+            s.ema.update(s.model)
         lr = s.optimizer.param_groups[0]["lr"]  # the lr this step used
         s.scheduler.step()
         values = {k: float(v.detach()) for k, v in losses.items()}
@@ -373,7 +379,7 @@ def end_epoch(run: Run, s: TrainSetup, state: TrainState, result: Mapping[str, A
     }
     if d.main:
         if improved:
-            save_best(run, s.model, state, val["mIoU"])
+            save_best(run, s.selected(), state, val["mIoU"])
         run.write_metrics([*run.read_metrics(), record])
     save_last(run, d, s.stateful(), state)
     distributed.barrier(d)
