@@ -12,6 +12,8 @@
 #                           at AdamW 1e-3 and batch 8 needs the longer ramp.
 #                           Full cpu run with 300 (AMD EPYC Zen 3, 2026-12-25): every seed learns, test mIoU
 #                           17.25 / 15.75 / 14.54 on 48 test terrains.
+#   train.ema               an average of the weights (decay 0.99, ~100 steps) is validated, drives the plateau
+#                           rule and becomes best.pt; the live weights train as without it
 #   model.lovasz_weight     1 (Lovász beside CLFT's class-weighted CE)
 #   data.depth_mode         inverse
 # Pilots (seed 0, LunarSeg-sim 800 frames at 96x128, 2026-12-17, AMD EPYC 2 cores, AVX2 only): decoder
@@ -24,6 +26,7 @@ train:
   optimizer: {name: adamw, lr: 1.0e-3, weight_decay: 1.0e-2, no_decay_norm_bias: true}
   schedule: {name: exponential, gamma: 0.9, warmup_iters: 300, warmup_ratio: 0.01}
   grad_clip: null
+  ema: {decay: 0.99}        # validate and keep an average of the weights (luseg/training/averaging.py)
   precision: fp32
   channels_last: false
   deterministic: true

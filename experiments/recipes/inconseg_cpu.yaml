@@ -5,6 +5,8 @@
 #                           epochs beats the best before them by < 0.5 points (not before epoch 10)
 #   train.schedule          linear warm-up (30 iterations), then lr x0.9 per epoch: the decay does not depend
 #                           on when the run stops, so a run that stops on its plateau is the same whatever the cap
+#   train.ema               an average of the weights (decay 0.99, ~100 steps) is validated, drives the plateau
+#                           rule and becomes best.pt; the live weights train as without it
 #   model.class_weights     [1, 4, 6] in the CE: the inverse square root of LunarSeg-sim's pixel frequencies
 #                           (background 91.6 %, crater 5.8 %, rock 2.5 %; `luseg data stats`), so that a rare
 #                           class cannot vanish (the 6-epoch LuSeg seed 1 never predicted a rock)
@@ -20,6 +22,7 @@ train:
   optimizer: {name: adamw, lr: 2.0e-3, weight_decay: 1.0e-4, no_decay_norm_bias: true}
   schedule: {name: exponential, gamma: 0.9, warmup_iters: 30, warmup_ratio: 0.01}
   grad_clip: null
+  ema: {decay: 0.99}        # validate and keep an average of the weights (luseg/training/averaging.py)
   precision: fp32
   channels_last: true
   deterministic: true
