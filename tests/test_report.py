@@ -346,3 +346,21 @@ def test_runtime_rows_timed_on_a_busy_machine_are_named_in_the_header():
     )
     text = runtime_table("paper", [alone, shared], [], "2026-12-21").markdown()
     assert "fast (other processes used 0.90 of 2 CPUs)" in text and "fp32 (" not in text
+
+
+def test_the_selection_line_says_when_the_runs_kept_a_weight_average():
+    from luseg.report.collect import RunInfo
+    from luseg.report.header import SELECTION, selection_line
+
+    def run(ema):
+        train = {"epochs": 1} | ({"ema": {"decay": ema}} if ema else {})
+        return RunInfo(
+            Path("r"), "id", {"train": train}, {}, {"checkpoint": "best", "selected_on": "validation"}
+        )
+
+    assert selection_line([run(None)]) == SELECTION
+    averaged = selection_line([run(0.99), run(0.99)])
+    assert (
+        averaged.startswith(SELECTION) and "moving average of the weights (train.ema, decay 0.99)" in averaged
+    )
+    assert "some runs: the live weights" in selection_line([run(0.99), run(None)])

@@ -116,9 +116,22 @@ def _image_counts(runs: Sequence[RunInfo]) -> str:
 
 def selection_line(runs: Sequence[RunInfo]) -> str:
     picked = sorted({f"{r.eval.get('checkpoint', '?')} on {r.eval.get('selected_on', '?')}" for r in runs})
-    if picked == ["best on validation"] or not picked:
-        return SELECTION
-    return f"{SELECTION}; the runs record: {', '.join(picked)}"
+    line = (
+        SELECTION
+        if picked == ["best on validation"] or not picked
+        else f"{SELECTION}; the runs record: {', '.join(picked)}"
+    )
+    return line + _averaging(runs)
+
+
+def _averaging(runs: Sequence[RunInfo]) -> str:
+    """Which weights were validated and kept: the live ones, or the `train.ema` average (by decay)."""
+    decays = {((r.config.get("train") or {}).get("ema") or {}).get("decay") for r in runs}
+    if decays <= {None}:
+        return ""
+    kinds = ", ".join(sorted(f"decay {d}" for d in decays - {None}))
+    plain = " (some runs: the live weights)" if None in decays else ""
+    return f"; validated and kept: an exponential moving average of the weights (train.ema, {kinds}){plain}"
 
 
 # --- hardware and date -------------------------------------------------------------------------------
