@@ -13,6 +13,7 @@ PNG datasets in both layouts) and `make_report_fixture.py` (the golden report's 
 from __future__ import annotations
 
 import atexit
+import importlib.util
 import shutil
 import tempfile
 from pathlib import Path
@@ -44,6 +45,15 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+def experiment_script(name: str):
+    """The module experiments/<name>.py (a script outside the package), freshly loaded."""
+    path = Path(__file__).parents[1] / "experiments" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def param_count(module: torch.nn.Module) -> int:

@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
-SCRIPT = Path(__file__).parents[1] / "experiments" / "compare_tables.py"
+from conftest import experiment_script
 
 
 def script():
-    spec = importlib.util.spec_from_file_location("compare_tables", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return experiment_script("compare_tables")
 
 
 def write(path: Path, rows: list[tuple[str, str, str, str]]) -> Path:

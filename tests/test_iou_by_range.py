@@ -2,22 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
-from conftest import random_weight_run
+from conftest import experiment_script, random_weight_run
 
 from luseg.data.build import build_dataset
 
-SCRIPT = Path(__file__).parents[1] / "experiments" / "iou_by_range.py"
-
 
 def script():
-    spec = importlib.util.spec_from_file_location("iou_by_range", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return experiment_script("iou_by_range")
 
 
 def test_bands_split_the_whole_frame_counts(tmp_path):

@@ -2,20 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-SCRIPT = Path(__file__).parents[1] / "experiments" / "seed_spread.py"
+from conftest import experiment_script
 
 
 def script():
-    spec = importlib.util.spec_from_file_location("seed_spread", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return experiment_script("seed_spread")
 
 
 def matrix(hit: float, pixels: int = 10_000) -> np.ndarray:

@@ -16,7 +16,8 @@ steps carries less of it. The training itself (the live weights, the optimizer, 
 unchanged; only what is validated, selected and saved as best.pt is the average. last.pt holds both,
 so a resumed run continues the same average.
 
-Without `train.ema` (every recipe's default) nothing is averaged and runs are exactly as before.
+Without `train.ema` (the reference and improved recipes) nothing is averaged and runs are exactly as
+before.
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ class WeightAverage:
         self.model = copy.deepcopy(model).eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
+        # the state dict's entries share storage with the copy's tensors: split them once, not every step
+        averaged = self.model.state_dict()
+        self._floats = {k: v for k, v in averaged.items() if v.is_floating_point()}
+        self._others = {k: v for k, v in averaged.items() if not v.is_floating_point()}
 
     @classmethod
     def from_config(cls, train_cfg: Mapping[str, Any], model: nn.Module) -> WeightAverage | None:
@@ -50,13 +55,11 @@ class WeightAverage:
 
     @torch.no_grad()
     def update(self, live: nn.Module) -> None:
+        current = live.state_dict()
         weight = 1.0 - self.current_decay()
-        averaged, current = self.model.state_dict(), live.state_dict()
-        floats = [k for k, v in averaged.items() if v.is_floating_point()]
-        torch._foreach_lerp_([averaged[k] for k in floats], [current[k] for k in floats], weight)
-        for key, value in averaged.items():
-            if not value.is_floating_point():
-                value.copy_(current[key])
+        torch._foreach_lerp_(list(self._floats.values()), [current[k] for k in self._floats], weight)
+        for key, value in self._others.items():
+            value.copy_(current[key])
         self.updates += 1
 
     def state_dict(self) -> dict[str, Any]:
